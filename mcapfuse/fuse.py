@@ -171,11 +171,19 @@ class _PendingImage:
     log_time_ns: int
 
 
+@dataclass(frozen=True)
+class _Serialised:
+    """A protobuf message a worker has serialised already."""
+
+    message_type: type
+    data: bytes
+
+
 @dataclass(order=True)
 class _Out:
     key: tuple[int, int]
     topic: str = field(compare=False)
-    payload: Any = field(compare=False)  # a protobuf message, or a copied record
+    payload: Any = field(compare=False)  # a protobuf message, _Serialised or a copied record
 
 
 def list_channels(path: Path, options: FuseOptions = FuseOptions()) -> str:
@@ -420,7 +428,6 @@ class _Fuser:
     def _finalise(self, n: int, p: _PendingImage, r: FrameResult) -> None:
         topics = output_topics(r.camera)
         stamp = timestamp(r.timestamp_ns)
-        frame_id = p.image.frame_id
         delta = r.metrics.coverage_pct - self.previous_coverage.get(
             r.camera, r.metrics.coverage_pct
         )
@@ -443,27 +450,15 @@ class _Fuser:
             **asdict(r.quality),
         )
         out: list[tuple[str, Any]] = [
-            (
-                topics["overlay"],
-                CompressedImage(
-                    timestamp=stamp, frame_id=frame_id, format="jpeg", data=r.overlay_jpeg
-                ),
-            ),
-            (
-                topics["depth"],
-                CompressedImage(
-                    timestamp=stamp, frame_id=frame_id, format="jpeg", data=r.depth_jpeg
-                ),
-            ),
-            (
-                topics["panel"],
-                CompressedImage(
-                    timestamp=stamp, frame_id=frame_id, format="jpeg", data=r.panel_jpeg
-                ),
-            ),
-            (topics["points"], ImageAnnotations.FromString(r.points)),
-            (topics["metrics"], metrics),
+            (topics[kind], _Serialised(OUTPUT_TYPES[kind], data))
+            for kind, data in (
+                ("overlay", r.overlay),
+                ("depth", r.depth),
+                ("panel", r.panel),
+                ("points", r.points),
+            )
         ]
+        out.append((topics["metrics"], metrics))
         self.fused[r.camera].append(_Fused(p.key, message_fields(metrics)))
         t, seq = p.key
         for i, (topic, msg) in enumerate(out):
@@ -491,6 +486,10 @@ class _Fuser:
                     message.publish_time,
                     metadata=dict(channel.metadata),
                     sequence=message.sequence,
+                )
+            elif isinstance(item.payload, _Serialised):
+                self.writer.write_serialised(
+                    item.topic, item.payload.message_type, item.payload.data, item.key[0]
                 )
             else:
                 self.writer.write(item.topic, item.payload, item.key[0])

@@ -592,7 +592,17 @@ class LiveServer:
 
     def publish_protobuf(self, topic: str, message: Any, log_time_ns: int) -> None:
         """Send one protobuf message (serialised only when someone subscribes to `topic`)."""
-        cls = type(message)
+        self._publish_protobuf(topic, type(message), message.SerializeToString, log_time_ns)
+
+    def publish_serialised(
+        self, topic: str, message_type: type, data: bytes, log_time_ns: int
+    ) -> None:
+        """Send one protobuf message of class `message_type` already serialised as `data`."""
+        self._publish_protobuf(topic, message_type, lambda: data, log_time_ns)
+
+    def _publish_protobuf(
+        self, topic: str, cls: Any, serialise: Callable[[], bytes], log_time_ns: int
+    ) -> None:
         channel_id = self._channel_for(
             topic,
             cls.DESCRIPTOR.full_name,
@@ -601,7 +611,7 @@ class LiveServer:
             lambda: self._descriptor_set(cls),
         )
         if self._backend.has_subscribers(channel_id):
-            self._backend.send(channel_id, message.SerializeToString(), log_time_ns)
+            self._backend.send(channel_id, serialise(), log_time_ns)
 
     def broadcast_time(self, time_ns: int) -> None:
         """Tell clients the current (playback) time; needs LiveServer(time=True)."""
@@ -680,6 +690,20 @@ class LiveTee:
     ) -> None:
         self.writer.write(topic, message, log_time_ns, publish_time_ns=publish_time_ns)
         self.live.publish_protobuf(topic, message, log_time_ns)
+
+    def write_serialised(
+        self,
+        topic: str,
+        message_type: type,
+        data: bytes,
+        log_time_ns: int,
+        *,
+        publish_time_ns: int | None = None,
+    ) -> None:
+        self.writer.write_serialised(
+            topic, message_type, data, log_time_ns, publish_time_ns=publish_time_ns
+        )
+        self.live.publish_serialised(topic, message_type, data, log_time_ns)
 
     def write_raw(
         self,

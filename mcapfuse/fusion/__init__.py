@@ -5,7 +5,7 @@ Pure functions on numpy arrays and `mcapfuse.geometry.Projection`; no MCAP, KITT
 
 # No `from __future__ import annotations` here: it would bind the name `annotations`,
 # which is also this package's submodule.
-from .annotations import points_annotation, timestamp_from_ns
+from .annotations import points_annotation, points_annotation_bytes
 from .colour import COLORMAPS, DEPTH_NORMS, colormap_lut, depth_colours
 from .metrics import (
     FrameMetrics,
@@ -41,8 +41,8 @@ __all__ = [
     "lidar_quality",
     "point_footprint",
     "points_annotation",
+    "points_annotation_bytes",
     "render_depth",
     "render_overlay",
     "render_panel",
-    "timestamp_from_ns",
 ]

@@ -26,8 +26,10 @@ from ..geometry import project_points
 from ..types import CameraModel, FloatArray
 
 __all__ = [
+    "EDGE_SCALE",
     "DriftDetector",
     "DriftEstimate",
+    "EdgeMap",
     "alignment_score",
     "axis_rotation",
     "depth_discontinuities",
@@ -43,19 +45,63 @@ __all__ = [
 EDGE_ALPHA = 1.0 / 3.0
 #: Their decay of an edge's influence per pixel of (Chebyshev) distance.
 EDGE_GAMMA = 0.98
-#: Radii of the flat dilations that spread the edges: reach 1 + 2 + ... + 64 = 127 px.
-_SPREAD_RADII = (1, 2, 4, 8, 16, 32, 64)
+#: How far (pixels, Chebyshev) an edge spreads: gamma^128 is under 0.075.
+EDGE_REACH_PX = 127
+#: The resolution divisor of the edge map of the fuse pass (see `edge_map`).
+EDGE_SCALE = 2
 #: Levinson & Thrun's exponent of a depth jump (metres) in a point's edge weight.
 DEPTH_GAMMA = 0.5
 
 
-def edge_map(image_bgr: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
-    """Return the smooth edge map D of an image: `inverse_distance_transform(edge_strength)`.
+@dataclasses.dataclass(frozen=True)
+class EdgeMap:
+    """The smooth edge map D of an image of `width` x `height` pixels.
 
-    `image_bgr` (H, W, 3) BGR or (H, W) grey, 8-bit; returns (H, W) float32 in [0, 1].
-    Takes ~7 ms on a 1242x375 image. Raises ValueError for another dtype or shape.
+    `values` (ceil(H / scale), ceil(W / scale)) float32 in [0, 1]: cell (r, c) covers the
+    image's pixels of rows r*scale .. r*scale + scale - 1 and columns alike.
     """
-    return inverse_distance_transform(edge_strength(image_bgr))
+
+    values: npt.NDArray[np.float32]
+    scale: int
+    width: int
+    height: int
+
+    def sample(self, uv: npt.ArrayLike) -> tuple[npt.NDArray[np.intp], FloatArray]:
+        """Return which of the (M, 2) pixels are in the image, and D at those (nearest)."""
+        pix = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        with np.errstate(invalid="ignore"):
+            col, row = np.rint(pix[:, 0]), np.rint(pix[:, 1])
+            inside = np.flatnonzero(
+                (col >= 0) & (col < self.width) & (row >= 0) & (row < self.height)
+            )
+        r = row[inside].astype(np.intp) // self.scale
+        c = col[inside].astype(np.intp) // self.scale
+        return inside, self.values[r, c].astype(np.float64)
+
+
+def edge_map(image_bgr: npt.NDArray[np.uint8], *, scale: int = 1) -> EdgeMap:
+    """Return the smooth edge map D of an image, at 1/`scale` of its resolution.
+
+    `image_bgr` (H, W, 3) BGR or (H, W) grey, 8-bit. With scale 1, D is
+    `inverse_distance_transform(edge_strength(image))`. With scale s > 1, the edge
+    strength is max-pooled over s x s blocks and spread with gamma^s per cell over
+    127 // s cells, the same decay per image pixel: s = 2 takes ~1.7 ms on a 1242x375
+    image, against ~7 ms at full resolution, and moves a score's samples by at most one
+    pixel. Raises ValueError for another dtype or shape, or a scale below 1.
+    """
+    if scale < 1:
+        raise ValueError(f"scale must be >= 1, got {scale}")
+    strength = edge_strength(image_bgr)
+    height, width = strength.shape
+    if scale > 1:
+        # A dilation with the block anchored at its top-left corner, then every s-th
+        # pixel: the max of each block (the border, clipped blocks, never wins).
+        block = np.ones((scale, scale), np.uint8)
+        strength = cv2.dilate(strength, block, anchor=(0, 0))[::scale, ::scale]
+    values = inverse_distance_transform(
+        strength, gamma=EDGE_GAMMA**scale, reach=EDGE_REACH_PX // scale
+    )
+    return EdgeMap(values=values, scale=scale, width=width, height=height)
 
 
 def edge_strength(image_bgr: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
@@ -82,18 +128,20 @@ def edge_strength(image_bgr: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
     return np.asarray(edges, dtype=np.uint8)
 
 
-def inverse_distance_transform(strength: npt.ArrayLike) -> npt.NDArray[np.float32]:
+def inverse_distance_transform(
+    strength: npt.ArrayLike, *, gamma: float = EDGE_GAMMA, reach: int = EDGE_REACH_PX
+) -> npt.NDArray[np.float32]:
     """Return Levinson & Thrun's inverse distance transform of an edge image E.
 
     `strength` (H, W), non-negative. Returns (H, W) float32
 
         D(p) = (alpha E(p) + (1 - alpha) max_q E(q) gamma^max(|px - qx|, |py - qy|)) / max E
 
-    with alpha = 1/3, gamma = 0.98, so D is in [0, 1] (all zero when E is). The max with
-    decay is built from flat square dilations of radius 1, 2, 4, ..., 64, each scaled
-    by gamma^radius, on E scaled to 16 bits: exact up to that rounding (1e-4) for edges
-    within 127 px; edges farther away are ignored (their term would be below
-    gamma^128 = 0.075 of their strength).
+    with alpha = 1/3 and by default gamma = 0.98, so D is in [0, 1] (all zero when E
+    is). The max with decay is built from flat square dilations of radius 1, 2, 4, ...,
+    each scaled by gamma^radius, on E scaled to 16 bits: exact up to that rounding
+    (1e-4) for edges within `reach` pixels (the radii add up to at most `reach`, all
+    of it when reach + 1 is a power of two); edges farther away are ignored.
     """
     E = np.asarray(strength)
     if E.ndim != 2:
@@ -101,13 +149,15 @@ def inverse_distance_transform(strength: npt.ArrayLike) -> npt.NDArray[np.float3
     top = float(E.max()) if E.size else 0.0
     if not top > 0:
         return np.zeros(E.shape, np.float32)
-    # 16 bits: the seven decay steps round to 1/65535, and dilate twice as fast as floats.
+    # 16 bits: the decay steps round to 1/65535, and dilate twice as fast as floats.
     source = E if E.dtype == np.uint8 else np.asarray(E, dtype=np.float32)
     scaled = cv2.multiply(source, 65535.0 / top, dtype=cv2.CV_16U)
     spread = scaled
-    for radius in _SPREAD_RADII:
+    radius = 1
+    while radius <= reach - (radius - 1):  # the radii so far add up to radius - 1
         kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * radius + 1, 2 * radius + 1))
-        spread = cv2.max(spread, cv2.multiply(cv2.dilate(spread, kernel), EDGE_GAMMA**radius))
+        spread = cv2.max(spread, cv2.multiply(cv2.dilate(spread, kernel), gamma**radius))
+        radius *= 2
     out = cv2.addWeighted(
         scaled, EDGE_ALPHA / 65535.0, spread, (1 - EDGE_ALPHA) / 65535.0, 0.0, dtype=cv2.CV_32F
     )
@@ -221,28 +271,21 @@ def _wrap(angle_rad: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
     return wrapped
 
 
-def alignment_score(
-    edge: npt.NDArray[np.float32], uv: npt.ArrayLike, weights: npt.ArrayLike
-) -> float:
+def alignment_score(edge: EdgeMap, uv: npt.ArrayLike, weights: npt.ArrayLike) -> float:
     """Return J = sum_i w_i D(u_i, v_i) / sum_i w_i, the weighted mean edge value.
 
-    `edge` (H, W) is D from `edge_map`, `uv` (M, 2) pixels (x right, y down; the pixel
-    nearest to each is sampled), `weights` (M,). Points outside the image or not finite
-    count in neither sum. Returns 0 when no point (or only zero weight) is left.
+    `edge` is D from `edge_map`, `uv` (M, 2) pixels (x right, y down; the pixel nearest
+    to each is sampled), `weights` (M,). Points outside the image or not finite count
+    in neither sum. Returns 0 when no point (or only zero weight) is left.
     """
-    height, width = edge.shape
-    pix = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
     w = np.asarray(weights, dtype=np.float64).reshape(-1)
-    if w.size != pix.shape[0]:
-        raise ValueError(f"{pix.shape[0]} pixels but {w.size} weights")
-    with np.errstate(invalid="ignore"):
-        col = np.rint(pix[:, 0])
-        row = np.rint(pix[:, 1])
-        inside = (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    n = np.asarray(uv).reshape(-1, 2).shape[0]
+    if w.size != n:
+        raise ValueError(f"{n} pixels but {w.size} weights")
+    inside, values = edge.sample(uv)
     total = float(w[inside].sum())
     if total <= 0:
         return 0.0
-    values = edge[row[inside].astype(np.intp), col[inside].astype(np.intp)]
     return float(np.dot(w[inside], values)) / total
 
 
@@ -259,7 +302,7 @@ def axis_rotation(axis: int, angle_deg: float) -> FloatArray:
 
 
 def perturbation_scores(
-    edge: npt.NDArray[np.float32],
+    edge: EdgeMap,
     xyz_edges: npt.ArrayLike,
     weights: npt.ArrayLike,
     T_cam_lidar: FloatArray,
@@ -271,7 +314,7 @@ def perturbation_scores(
     """Return the alignment scores of the extrinsic rotated about each camera axis.
 
     `xyz_edges` (M, 3) depth-edge points in the LiDAR frame and `weights` (M,) their
-    weights (see `depth_discontinuities`); `edge` (H, W) the image's `edge_map`.
+    weights (see `depth_discontinuities`); `edge` the image's `edge_map`.
     Entry [a, k + steps] is `alignment_score` with the extrinsic
     `axis_rotation(a, k * step_deg) @ T_cam_lidar`, k in -steps..steps, so the
     result is (3, 2 * steps + 1) and its centre column is the recorded extrinsic.
@@ -285,17 +328,38 @@ def perturbation_scores(
     # that land in the image widened by how far the largest rotation moves a pixel.
     near = project_points(pts, T, _widened(camera, steps * step_deg)).index
     pts, w = pts[near], w[near]
-
-    def score(T_cam: FloatArray) -> float:
-        proj = project_points(pts, T_cam, camera)
-        return alignment_score(edge, proj.uv, w[proj.index])
-
+    angles = [(axis, k) for axis in range(3) for k in range(-steps, steps + 1)]
     scores = np.empty((3, 2 * steps + 1))
-    scores[:, steps] = score(T)
-    for axis in range(3):
-        for k in range(-steps, steps + 1):
-            if k:
-                scores[axis, k + steps] = score(axis_rotation(axis, k * step_deg) @ T)
+    if camera.distorted:  # OpenCV's projection, one extrinsic at a time
+        for axis, k in angles:
+            proj = project_points(pts, axis_rotation(axis, k * step_deg) @ T, camera)
+            scores[axis, k + steps] = alignment_score(edge, proj.uv, w[proj.index])
+        return scores
+    # Rectified: every rotation of the points in the camera frame in one product.
+    cam = pts @ T[:3, :3].T + T[:3, 3]
+    R = np.stack([axis_rotation(axis, k * step_deg)[:3, :3] for axis, k in angles])
+    P = camera.P if np.any(camera.P) else np.hstack([camera.K, np.zeros((3, 1))])
+    # (M, 3) points times (3, 3 per rotation): the rotated depth and projection at once.
+    depth = cam @ R[:, 2, :].T  # (M, rotations)
+    image = (cam @ (P[:, :3] @ R).transpose(2, 0, 1).reshape(3, -1)).reshape(
+        -1, len(angles), 3
+    ) + P[:, 3]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u, v = (image[..., 0] / image[..., 2]).T, (image[..., 1] / image[..., 2]).T
+        # project_points' validity rule, then alignment_score's nearest pixel.
+        col, row = np.rint(u), np.rint(v)
+        valid = (depth.T > 0) & (u >= 0) & (u < camera.width) & (col < edge.width)
+        valid &= (v >= 0) & (v < camera.height) & (row < edge.height)
+    cells = (
+        np.where(valid, row, 0).astype(np.intp) // edge.scale,
+        np.where(valid, col, 0).astype(np.intp) // edge.scale,
+    )
+    weight = np.where(valid, w, 0.0)
+    total = weight.sum(axis=1)
+    sums = (weight * edge.values[cells]).sum(axis=1)
+    flat = np.divide(sums, total, out=np.zeros_like(sums), where=total > 0)
+    for a, (axis, k) in enumerate(angles):
+        scores[axis, k + steps] = flat[a]
     return scores
 
 

@@ -10,13 +10,15 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
 from ..errors import RecordingError
 from ..geometry import project_points
 from ..imaging import decode_image
+from ..recording.build import timestamp
 from ..types import CameraModel, FloatArray, Image
-from .alignment import depth_discontinuities, edge_map, perturbation_scores
-from .annotations import points_annotation
+from .alignment import EDGE_SCALE, depth_discontinuities, edge_map, perturbation_scores
+from .annotations import points_annotation_bytes
 from .colour import depth_colours
 from .metrics import (
     FrameMetrics,
@@ -67,15 +69,17 @@ class FrameTask:
 
 @dataclass(frozen=True, eq=False)
 class FrameResult:
-    """The encoded images and the numbers of one fused frame."""
+    """The serialised messages and the numbers of one fused frame."""
 
     camera: str
     frame_index: int
     timestamp_ns: int
-    overlay_jpeg: bytes
-    depth_jpeg: bytes
-    panel_jpeg: bytes
-    points: bytes  # a serialised foxglove.ImageAnnotations
+    # Serialised messages, ready for the file: foxglove.CompressedImage (JPEG) of the
+    # overlay, depth and panel views, foxglove.ImageAnnotations of the points.
+    overlay: bytes
+    depth: bytes
+    panel: bytes
+    points: bytes
     metrics: FrameMetrics
     lidar: LidarQuality
     quality: ImageQuality
@@ -117,27 +121,37 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         proj.depth_m, near_m=o.near_m, far_m=o.far_m, colormap=o.colormap, norm=o.depth_norm
     )
     footprint = point_footprint(image.shape, proj, radius=o.radius)
-    overlay = render_overlay(image, proj, colours, alpha=o.alpha, footprint=footprint)
     depth = render_depth(image.shape, proj, colours, footprint=footprint)
+    overlay = render_overlay(
+        image, proj, colours, alpha=o.alpha, footprint=footprint, depth_view=depth
+    )
     metrics = frame_metrics(len(task.xyz), proj, n_nonfinite=count_nonfinite(task.xyz))
     panel = render_panel(
         image, depth, overlay, metric_lines(task.frame_index, metrics, task.sync_offset_ms)
     )
-    annotation = points_annotation(
-        task.image.timestamp_ns,
-        proj,
-        colours,
-        max_points=o.annotation_points,
-        thickness=float(2 * o.radius + 1),
-    )
+    stamp = timestamp(task.image.timestamp_ns)
+
+    def jpeg(view: npt.NDArray[np.uint8]) -> bytes:
+        data = encode_jpeg(view, o.jpeg_quality)
+        message = CompressedImage(
+            timestamp=stamp, frame_id=task.image.frame_id, format="jpeg", data=data
+        )
+        return bytes(message.SerializeToString())
+
     return FrameResult(
         camera=task.camera,
         frame_index=task.frame_index,
         timestamp_ns=task.image.timestamp_ns,
-        overlay_jpeg=encode_jpeg(overlay, o.jpeg_quality),
-        depth_jpeg=encode_jpeg(depth, o.jpeg_quality),
-        panel_jpeg=encode_jpeg(panel, o.jpeg_quality),
-        points=annotation.SerializeToString(),
+        overlay=jpeg(overlay),
+        depth=jpeg(depth),
+        panel=jpeg(panel),
+        points=points_annotation_bytes(
+            task.image.timestamp_ns,
+            proj,
+            colours,
+            max_points=o.annotation_points,
+            thickness=float(2 * o.radius + 1),
+        ),
         metrics=metrics,
         lidar=lidar_quality(task.xyz, task.intensity),
         quality=image_quality(image),
@@ -151,5 +165,5 @@ def _alignment(image: npt.NDArray[np.uint8], task: FrameTask, model: CameraModel
     weights = depth_discontinuities(task.xyz)
     edges = weights > 0
     return perturbation_scores(
-        edge_map(image), task.xyz[edges], weights[edges], task.T_cam_lidar, model
+        edge_map(image, scale=EDGE_SCALE), task.xyz[edges], weights[edges], task.T_cam_lidar, model
     )

@@ -132,34 +132,41 @@ def frame_metrics(n_total: int, proj: Projection, *, n_nonfinite: int = 0) -> Fr
 def lidar_quality(xyz: npt.ArrayLike, intensity: npt.ArrayLike | None) -> LidarQuality:
     """Return the quality of a scan: `xyz` (N, 3) in the sensor's frame, `intensity` (N,).
 
-    Range is the distance from the sensor's origin. Only points with finite
+    Range is the distance from the sensor's origin, compared squared with the squared
+    limits in the points' own precision (float32 for KITTI: within 3e-7 of exact, so
+    only a point that close to a limit could change band). Only points with finite
     coordinates count; the intensity mean also skips non-finite intensities. With no
     intensity channel, or no finite points, the affected values are 0.
     """
     pts = np.asarray(xyz).reshape(-1, 3)
+    if pts.dtype.kind != "f":
+        pts = pts.astype(np.float64)
     finite = _finite_rows(pts)
-    p = pts[finite].astype(np.float64)
-    range_sq = np.einsum("ij,ij->i", p, p)  # compared with squared limits: no sqrt
-    n = range_sq.size
+    n = int(np.count_nonzero(finite))
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    with np.errstate(over="ignore", invalid="ignore"):
+        # NaN rows compare false everywhere; rows with an infinity only reach "far".
+        range_sq = x * x + y * y + z * z
 
-    def share(mask: npt.NDArray[np.bool_]) -> float:
-        return int(np.count_nonzero(mask)) / n if n else 0.0
+    def share(count: int) -> float:
+        return count / n if n else 0.0
 
+    near = int(np.count_nonzero(range_sq < BAND_NEAR_M**2))
+    below_far = int(np.count_nonzero(range_sq < BAND_FAR_M**2))
     intensity_mean = 0.0
     if intensity is not None:
         values = np.asarray(intensity, dtype=np.float64).reshape(-1)
         if values.size != pts.shape[0]:
             raise ValueError(f"{pts.shape[0]} points but {values.size} intensities")
-        values = values[finite]
-        values = values[np.isfinite(values)]
-        if values.size:
-            intensity_mean = float(values.mean())
+        counted = finite & np.isfinite(values)
+        if counted.any():
+            intensity_mean = float(np.mean(values, where=counted))
     return LidarQuality(
         intensity_mean=intensity_mean,
-        near_return_fraction=share(range_sq < NEAR_RETURN_M**2),
-        returns_near_fraction=share(range_sq < BAND_NEAR_M**2),
-        returns_mid_fraction=share((range_sq >= BAND_NEAR_M**2) & (range_sq < BAND_FAR_M**2)),
-        returns_far_fraction=share(range_sq >= BAND_FAR_M**2),
+        near_return_fraction=share(int(np.count_nonzero(range_sq < NEAR_RETURN_M**2))),
+        returns_near_fraction=share(near),
+        returns_mid_fraction=share(below_far - near),
+        returns_far_fraction=share(n - below_far),
     )
 
 
@@ -168,10 +175,10 @@ def image_quality(image_bgr: npt.NDArray[np.uint8]) -> ImageQuality:
 
     brightness_mean: mean grey level 0..255; saturated_fraction: share of grey pixels
     >= 250; contrast_rms: standard deviation of the grey level / 255; sharpness:
-    variance of the grey image's Laplacian (3x3 aperture, float64); dark_channel_mean:
-    mean over pixels of the minimum, over a 15x15 patch (clipped at the border), of
-    the minimum over the colour channels, / 255 (He et al. 2009; for a grey image the
-    grey level). Raises ValueError for another dtype or shape.
+    variance of the grey image's Laplacian (3x3 aperture); dark_channel_mean: mean over
+    pixels of the minimum, over a 15x15 patch (clipped at the border), of the minimum
+    over the colour channels, / 255 (He et al. 2009; for a grey image the grey level).
+    Raises ValueError for another dtype or shape.
     """
     img = np.asarray(image_bgr)
     if img.dtype != np.uint8:
@@ -187,21 +194,34 @@ def image_quality(image_bgr: npt.NDArray[np.uint8]) -> ImageQuality:
         raise ValueError(f"expected an (H, W) or (H, W, 3) image, got shape {img.shape}")
     if grey.size == 0:
         raise ValueError("expected a non-empty image")
-    # Grey-level statistics from the exact histogram: cv2.meanStdDev's one-pass
-    # variance is off by ~1e-8 even on a uniform image.
-    hist = np.bincount(grey.reshape(-1), minlength=256).astype(np.float64)
-    levels = np.arange(256, dtype=np.float64)
-    mean = float(hist @ levels) / grey.size
-    variance = float(hist @ (levels - mean) ** 2) / grey.size
-    laplacian = cv2.Laplacian(grey, cv2.CV_64F)
+    grey = np.ascontiguousarray(grey)
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (DARK_CHANNEL_PATCH, DARK_CHANNEL_PATCH))
     # Erosion is the patch minimum; its default border never wins the minimum, so
     # patches are clipped at the image border.
     dark = cv2.erode(np.ascontiguousarray(channel_min), kernel)
+    saturated = np.count_nonzero(grey >= SATURATED_LEVEL)
+    # The Laplacian of 8-bit levels is an integer within +-1020: 16 bits hold it exactly.
+    laplacian = cv2.Laplacian(grey, cv2.CV_16S)
     return ImageQuality(
-        brightness_mean=mean,
-        saturated_fraction=float(hist[SATURATED_LEVEL:].sum()) / grey.size,
-        contrast_rms=float(np.sqrt(variance)) / 255.0,
-        sharpness=float(laplacian.var()),
-        dark_channel_mean=float(cv2.mean(dark)[0]) / 255.0,
+        brightness_mean=_mean(grey),
+        saturated_fraction=int(saturated) / grey.size,
+        contrast_rms=float(np.sqrt(_variance(grey))) / 255.0,
+        sharpness=_variance(laplacian),
+        dark_channel_mean=_mean(dark) / 255.0,
     )
+
+
+def _mean(values: npt.NDArray[np.generic]) -> float:
+    return float(cv2.sumElems(values)[0]) / values.size
+
+
+def _variance(values: npt.NDArray[np.generic]) -> float:
+    """Return the variance of an integer image from its sums, which are exact in float64.
+
+    (Up to 2^53 / 2^20 pixels of 10-bit values; cv2.meanStdDev's own variance is off by
+    ~1e-8 even on a uniform image.) Never negative.
+    """
+    n = values.size
+    total = float(cv2.sumElems(values)[0])
+    squares = float(cv2.norm(values, cv2.NORM_L2SQR))
+    return max(0.0, (squares - total * total / n) / n)

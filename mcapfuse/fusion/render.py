@@ -39,21 +39,35 @@ class Footprint:
     """The pixels the points of a projection cover, after near-over-far occlusion.
 
     `pixels` (K,) flat indices (row * width + column) into an image of `shape` (H, W),
-    ascending; `point` (K,) the index into the projection of the point drawn there.
+    ascending; `point` (K,) the index into the projection of the point drawn there;
+    `mask` (H, W) uint8, 1 at the covered pixels and 0 elsewhere.
     """
 
     shape: tuple[int, int]
     pixels: npt.NDArray[np.intp]
     point: npt.NDArray[np.intp]
+    mask: npt.NDArray[np.uint8]
 
 
-def _disc_offsets(radius: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+def _disc_kernel(radius: int) -> npt.NDArray[np.uint8]:
+    """Return the (2r+1, 2r+1) structuring element of the pixels with dx^2 + dy^2 <= r^2."""
     if radius < 0:
         raise ValueError(f"radius must be >= 0, got {radius}")
     d = np.arange(-radius, radius + 1)
-    dy, dx = np.meshgrid(d, d, indexing="ij")
-    inside = dx * dx + dy * dy <= radius * radius
-    return dy[inside].astype(np.intp), dx[inside].astype(np.intp)
+    return (d[:, None] ** 2 + d[None, :] ** 2 <= radius * radius).astype(np.uint8)
+
+
+def _stable_argsort(values: npt.NDArray[np.float64]) -> npt.NDArray[np.intp]:
+    """Return np.argsort(values, kind="stable"), 4x faster when no two values are equal.
+
+    Without ties every sort gives the same order, and numpy's default (SIMD) sort is
+    4x faster than its stable one; with ties, the stable sort decides.
+    """
+    order = np.argsort(values)
+    ranked = values[order]
+    if np.any(ranked[1:] == ranked[:-1]):
+        return np.argsort(values, kind="stable")
+    return order
 
 
 def point_footprint(shape: Sequence[int], proj: Projection, *, radius: int = 2) -> Footprint:
@@ -66,24 +80,30 @@ def point_footprint(shape: Sequence[int], proj: Projection, *, radius: int = 2) 
     depth = np.asarray(proj.depth_m, dtype=np.float64).reshape(-1)
     if depth.shape[0] != uv.shape[0]:
         raise ValueError(f"projection has {uv.shape[0]} pixels but {depth.shape[0]} depths")
-    dy, dx = _disc_offsets(radius)
+    kernel = _disc_kernel(radius)
     col, row = np.floor(uv[:, 0]), np.floor(uv[:, 1])
     inside = np.flatnonzero((col >= 0) & (col < width) & (row >= 0) & (row < height))
-    # Rank the points near to far; each pixel keeps its lowest rank (a z-buffer on ranks,
-    # which, unlike repeated fancy assignment, numpy guarantees the outcome of).
-    order = inside[np.argsort(depth[inside], kind="stable")]
-    # A canvas padded by `radius` on every side takes whole discs without bounds checks.
-    pad_w = width + 2 * radius
-    centre = (row[order].astype(np.intp) + radius) * pad_w + col[order].astype(np.intp) + radius
-    flat = (centre[:, None] + (dy * pad_w + dx)[None, :]).reshape(-1)
-    rank = np.repeat(np.arange(order.size, dtype=np.intp), dy.size)
-    best = np.full((height + 2 * radius) * pad_w, order.size, dtype=np.intp)
-    np.minimum.at(best, flat, rank)
-    best_img = best.reshape(height + 2 * radius, pad_w)[
-        radius : radius + height, radius : radius + width
-    ].reshape(-1)
-    pixels = np.flatnonzero(best_img < order.size)
-    return Footprint(shape=(height, width), pixels=pixels, point=order[best_img[pixels]])
+    # Rank the points near to far (ties: earlier first). Each point's own pixel keeps the
+    # lowest rank landing on it (a z-buffer on ranks, whose outcome numpy guarantees,
+    # unlike repeated fancy assignment); a pixel of the image then shows the lowest rank
+    # within a disc around it, which is an erosion by the disc (its border never wins).
+    # Ranks are exact in float32 below 2^24 points, and in float64 beyond.
+    order = inside[_stable_argsort(depth[inside])]
+    n = order.size
+    dtype = np.float32 if n < 2**24 else np.float64
+    centre = row[order].astype(np.intp) * width + col[order].astype(np.intp)
+    ranks = np.full(height * width, n, dtype=dtype)
+    np.minimum.at(ranks, centre, np.arange(n, dtype=dtype))
+    best = cv2.erode(ranks.reshape(height, width), kernel).reshape(-1)
+    pixels = np.flatnonzero(best < n)
+    mask = np.zeros(height * width, np.uint8)
+    mask[pixels] = 1
+    return Footprint(
+        shape=(height, width),
+        pixels=pixels,
+        point=order[best[pixels].astype(np.intp)],
+        mask=mask.reshape(height, width),
+    )
 
 
 def _as_bgr(image: npt.NDArray[np.uint8]) -> ImageArray:
@@ -132,6 +152,7 @@ def render_overlay(
     radius: int = 2,
     alpha: float = 0.85,
     footprint: Footprint | None = None,
+    depth_view: npt.NDArray[np.uint8] | None = None,
 ) -> ImageArray:
     """Return a copy of the image with the points drawn over it, blended at `alpha`.
 
@@ -139,19 +160,20 @@ def render_overlay(
     uint8 BGR, one per projected point. A covered pixel becomes
     round(alpha * colour + (1 - alpha) * image); every other pixel is unchanged.
     `footprint`, from `point_footprint` for this image size, saves recomputing it when
-    the overlay and the depth view are both drawn (`radius` is then unused).
+    the overlay and the depth view are both drawn (`radius` is then unused), and
+    `depth_view`, `render_depth` of the same footprint and colours, saves painting again.
     """
     _check_colours(colours, proj)
     image = _as_bgr(image_bgr)
     fp = _footprint(image.shape, proj, radius, footprint)
-    layer = _paint(fp, colours)
-    mask = np.zeros(fp.shape, dtype=np.uint8)
-    mask.reshape(-1)[fp.pixels] = 1
+    layer = _paint(fp, colours) if depth_view is None else depth_view
+    if layer.shape != image.shape:
+        raise ValueError(f"depth view is {layer.shape}, image is {image.shape}")
     # Blending the whole image and copying back the covered pixels is faster than
     # blending the gathered pixels; cv2 rounds to nearest.
     blended = cv2.addWeighted(layer, alpha, image, 1.0 - alpha, 0.0)
     out = image.copy()
-    cv2.copyTo(blended, mask, out)
+    cv2.copyTo(blended, fp.mask, out)
     return out
 
 

@@ -111,13 +111,33 @@ class McapOutput:
     def write(
         self, topic: str, message: Any, log_time_ns: int, *, publish_time_ns: int | None = None
     ) -> None:
-        """Write one protobuf message on `topic` at `log_time_ns`."""
-        self._submit(lambda: self._write(topic, message, log_time_ns, publish_time_ns))
+        """Write one protobuf message on `topic` at `log_time_ns` (serialised in the thread)."""
+        self._submit(
+            lambda: self._write(
+                topic, type(message), message.SerializeToString(), log_time_ns, publish_time_ns
+            )
+        )
+
+    def write_serialised(
+        self,
+        topic: str,
+        message_type: type,
+        data: bytes,
+        log_time_ns: int,
+        *,
+        publish_time_ns: int | None = None,
+    ) -> None:
+        """Write one protobuf message of class `message_type` already serialised as `data`."""
+        self._submit(lambda: self._write(topic, message_type, data, log_time_ns, publish_time_ns))
 
     def _write(
-        self, topic: str, message: Any, log_time_ns: int, publish_time_ns: int | None
+        self,
+        topic: str,
+        cls: Any,
+        data: bytes,
+        log_time_ns: int,
+        publish_time_ns: int | None,
     ) -> None:
-        cls = type(message)
         name = cls.DESCRIPTOR.full_name
 
         def make() -> tuple[int, None]:
@@ -132,7 +152,7 @@ class McapOutput:
             channel_id=channel_id,
             log_time=log_time_ns,
             publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
-            data=message.SerializeToString(),
+            data=data,
         )
 
     def write_raw(

@@ -19,7 +19,9 @@ from conftest import DRIVE_0052, RAW_DATE, require
 from mcapfuse.fusion.alignment import (
     EDGE_ALPHA,
     EDGE_GAMMA,
+    EDGE_SCALE,
     DriftDetector,
+    EdgeMap,
     alignment_score,
     axis_rotation,
     depth_discontinuities,
@@ -88,12 +90,48 @@ def test_edge_strength_is_the_largest_difference_with_a_neighbour() -> None:
     assert E[0, 0] == 3 and E[1, 1] == 3 and E[0, 1] == 3
 
 
+def test_reach_bounds_the_spread() -> None:
+    E = np.zeros((1, 100), np.float32)
+    E[0, 0] = 1.0
+    D = inverse_distance_transform(E, gamma=GAMMA**2, reach=63)
+    assert D[0, 63] == pytest.approx((1 - ALPHA) * GAMMA**126, abs=1e-4)
+    assert D[0, 64] == 0.0
+
+
 def test_edge_map_of_a_uniform_image_is_zero_and_bad_input_raises() -> None:
-    assert not edge_map(np.full((4, 5, 3), 77, np.uint8)).any()
+    for scale in (1, 2):
+        assert not edge_map(np.full((4, 5, 3), 77, np.uint8), scale=scale).values.any()
     with pytest.raises(ValueError, match="8-bit"):
         edge_map(np.zeros((4, 5), np.float32))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="shape"):
         edge_map(np.zeros((4, 5, 2), np.uint8))
+    with pytest.raises(ValueError, match="scale"):
+        edge_map(np.zeros((4, 5), np.uint8), scale=0)
+
+
+@pytest.mark.parametrize("shape", [(40, 90), (41, 91)])
+def test_half_resolution_edge_map_is_the_formula_on_2x2_blocks(shape: tuple[int, int]) -> None:
+    rng = np.random.default_rng(5)
+    grey = rng.integers(0, 256, shape, dtype=np.uint8)
+    grey = cv2.GaussianBlur(grey, (5, 5), 0)
+    E = edge_strength(grey).astype(np.float64)
+    h, w = -(-shape[0] // 2), -(-shape[1] // 2)
+    padded = np.zeros((2 * h, 2 * w))
+    padded[: shape[0], : shape[1]] = E
+    blocks = padded.reshape(h, 2, w, 2).max(axis=(1, 3))  # each 2x2 block's strongest edge
+    rows, cols = np.mgrid[0:h, 0:w]
+    spread = np.zeros(blocks.shape)
+    for r, c in zip(*np.nonzero(blocks), strict=True):
+        distance = np.maximum(np.abs(rows - r), np.abs(cols - c))
+        spread = np.maximum(spread, blocks[r, c] * (GAMMA**2) ** distance)
+    expected = (ALPHA * blocks + (1 - ALPHA) * spread) / blocks.max()
+    edge = edge_map(grey, scale=2)
+    assert (edge.width, edge.height, edge.scale) == (shape[1], shape[0], 2)
+    np.testing.assert_allclose(edge.values, expected, atol=2e-4)
+    # A pixel samples the cell of its block: the nearest pixel of (5.4, 2.6) is (5, 3).
+    inside, values = edge.sample([(5.4, 2.6), (shape[1] - 0.4, 1.0), (-0.6, 1.0)])
+    assert inside.tolist() == [0]
+    assert values[0] == pytest.approx(float(edge.values[1, 2]))
 
 
 # --- depth discontinuities --------------------------------------------------------------
@@ -171,10 +209,11 @@ def test_nonfinite_points_weigh_nothing() -> None:
 
 
 def test_alignment_score_is_the_weighted_mean_of_the_edge_map() -> None:
-    edge = np.arange(20, dtype=np.float32).reshape(4, 5) / 20
+    values = np.arange(20, dtype=np.float32).reshape(4, 5) / 20
+    edge = EdgeMap(values, scale=1, width=5, height=4)
     uv = [(1.2, 2.4), (3.6, 0.4), (-3.0, 1.0), (np.nan, 1.0), (4.4, 3.4)]
     w = [1.0, 3.0, 5.0, 7.0, 0.0]
-    expected = (1.0 * edge[2, 1] + 3.0 * edge[0, 4]) / 4.0
+    expected = (1.0 * values[2, 1] + 3.0 * values[0, 4]) / 4.0
     assert alignment_score(edge, uv, w) == pytest.approx(expected)
     assert alignment_score(edge, np.zeros((0, 2)), np.zeros(0)) == 0.0
     assert alignment_score(edge, [(-1.0, -1.0)], [1.0]) == 0.0
@@ -191,7 +230,7 @@ def test_axis_rotation_is_right_handed() -> None:
         axis_rotation(3, 1.0)
 
 
-def synthetic_scene(camera: CameraModel) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float64]]:
+def synthetic_scene(camera: CameraModel) -> tuple[EdgeMap, npt.NDArray[np.float64]]:
     """Return the edge map of an image of rectangles and 3D points on its edges (camera frame)."""
     rng = np.random.default_rng(11)
     image = np.zeros((camera.height, camera.width), np.uint8)
@@ -207,7 +246,8 @@ def synthetic_scene(camera: CameraModel) -> tuple[npt.NDArray[np.float32], npt.N
     pixels = np.column_stack([cols[pick], rows[pick], np.ones(800)])
     depth = rng.uniform(5, 30, 800)[:, None]
     xyz = depth * (pixels @ np.linalg.inv(camera.K).T)
-    return inverse_distance_transform(E), xyz
+    edge = EdgeMap(inverse_distance_transform(E), scale=1, width=camera.width, height=camera.height)
+    return edge, xyz
 
 
 @pytest.mark.parametrize("axis", [0, 1, 2])
@@ -239,6 +279,23 @@ def test_perturbation_scores_count_points_that_a_rotation_brings_into_view(
     back = project_points(xyz, np.eye(4), camera)
     assert back.index.size == len(xyz)
     assert scores[1, 0] == pytest.approx(alignment_score(edge, back.uv, w))
+
+
+def test_perturbation_scores_equal_scoring_each_rotated_extrinsic(camera: CameraModel) -> None:
+    """The batched rectified path equals projecting with each rotated extrinsic in turn."""
+    edge, xyz = synthetic_scene(camera)
+    # A camera with a baseline in P (as KITTI's right cameras) and a tilted extrinsic.
+    P = np.hstack([camera.K, [[-380.0], [2.0], [0.004]]])
+    stereo = CameraModel("right", camera.width, camera.height, camera.K, P=P)
+    T = axis_rotation(0, 0.7) @ axis_rotation(2, -0.4)
+    T[:3, 3] = [0.3, -0.1, 0.05]
+    w = np.random.default_rng(2).uniform(1.5, 4.0, len(xyz))
+    scores = perturbation_scores(edge, xyz, w, T, stereo, step_deg=0.75, steps=3)
+    for axis in range(3):
+        for k in range(-3, 4):
+            proj = project_points(xyz, axis_rotation(axis, 0.75 * k) @ T, stereo)
+            want = alignment_score(edge, proj.uv, w[proj.index])
+            assert scores[axis, k + 3] == pytest.approx(want, rel=1e-9), (axis, k)
 
 
 # --- drift estimate and detector -----------------------------------------------------------
@@ -315,7 +372,7 @@ FRAMES = 40
 class KittiFrames:
     camera: CameraModel
     T_cam_lidar: npt.NDArray[np.float64]
-    edges: list[npt.NDArray[np.float32]]
+    edges: list[EdgeMap]
     points: list[tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]]
 
     def scores(self, T_cam_lidar: npt.NDArray[np.float64]) -> list[npt.NDArray[np.float64]]:
@@ -338,7 +395,7 @@ def kitti() -> KittiFrames:
         scan = np.fromfile(DRIVE_0052 / f"velodyne_points/data/{i:010d}.bin", np.float32)
         xyz = scan.reshape(-1, 4)[:, :3]
         w = depth_discontinuities(xyz)
-        edges.append(edge_map(image))
+        edges.append(edge_map(image, scale=EDGE_SCALE))  # as the fuse pass does
         points.append((xyz[w > 0], w[w > 0]))
     return KittiFrames(camera, calib.T_cam_velo("02"), edges, points)
 

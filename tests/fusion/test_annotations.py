@@ -14,8 +14,13 @@ from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from google.protobuf.timestamp_pb2 import Timestamp
 
 import mcapfuse.fusion.annotations as fusion_annotations
-from mcapfuse.fusion import depth_colours, points_annotation, timestamp_from_ns
+from mcapfuse.fusion import (
+    depth_colours,
+    points_annotation,
+    points_annotation_bytes,
+)
 from mcapfuse.geometry import Projection
+from mcapfuse.recording.build import timestamp
 
 from .conftest import make_projection
 
@@ -56,6 +61,8 @@ def test_field_numbers_match_the_schema() -> None:
     fields = PointsAnnotation.DESCRIPTOR.fields_by_name
     assert fields["points"].number == fusion_annotations._POINTS_FIELD
     assert fields["outline_colors"].number == fusion_annotations._OUTLINE_COLORS_FIELD
+    image_fields = ImageAnnotations.DESCRIPTOR.fields_by_name
+    assert image_fields["points"].number == fusion_annotations._IMAGE_POINTS_FIELD
     assert [(f.name, f.number) for f in Point2.DESCRIPTOR.fields] == [("x", 1), ("y", 2)]
     assert [(f.name, f.number) for f in Color.DESCRIPTOR.fields] == [
         ("r", 1),
@@ -98,14 +105,24 @@ def test_equals_message_built_through_the_api(alpha: float) -> None:
     reference = slow_reference(proj, colours, 4.0, alpha)
     assert ours == reference
     assert ours.SerializeToString() == reference.SerializeToString()
+    # The bytes written to the file are the runtime's own, zero fields left off.
+    data = points_annotation_bytes(STAMP_NS, proj, colours, thickness=4.0, alpha=alpha)
+    assert data == reference.SerializeToString()
+
+
+def test_bytes_keep_negative_zero_and_drop_positive_zero() -> None:
+    proj = make_projection([(0.0, 5.0), (-0.0, 0.0), (3.0, -0.0)], [1.0, 2.0, 3.0])
+    colours = np.array([[0, 0, 0], [255, 0, 0], [0, 128, 255]], np.uint8)
+    data = points_annotation_bytes(STAMP_NS, proj, colours, thickness=1.0, alpha=0.0)
+    assert data == slow_reference(proj, colours, 1.0, 0.0).SerializeToString()
 
 
 @pytest.mark.parametrize(
     ("ns", "seconds", "nanos"),
     [(0, 0, 0), (999_999_999, 0, 999_999_999), (10**9, 1, 0), (-1, -1, 999_999_999)],
 )
-def test_timestamp_from_ns(ns: int, seconds: int, nanos: int) -> None:
-    stamp = timestamp_from_ns(ns)
+def test_timestamp_of_integer_nanoseconds(ns: int, seconds: int, nanos: int) -> None:
+    stamp = timestamp(ns)
     assert (stamp.seconds, stamp.nanos) == (seconds, nanos)
 
 
