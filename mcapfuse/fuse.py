@@ -18,13 +18,16 @@ from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import numpy as np
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.Log_pb2 import Log
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
+from mcap.summary import Summary
 
 from . import __version__
 from .anomaly import (
@@ -206,10 +209,20 @@ def _discover(f: Any, path: Path, options: FuseOptions) -> Discovery:
 class _Fuser:
     """The state of one pass: scans, images waiting for a scan, transforms, outputs."""
 
-    def __init__(self, disc: Discovery, options: FuseOptions, writer: McapOutput | LiveTee) -> None:
+    def __init__(
+        self,
+        disc: Discovery,
+        options: FuseOptions,
+        writer: McapOutput | LiveTee,
+        *,
+        copy_messages: bool,
+    ) -> None:
         self.disc = disc
         self.options = options
         self.writer = writer
+        # Whether every input message goes through this pass to the output (interleaved
+        # with the fused ones), rather than being copied as whole chunks by the writer.
+        self.copy_messages = copy_messages
         self.max_sync_ns = int(options.max_sync_ms * 1e6)
         self.tree = TransformTree()
         self.scans: deque[PointCloud] = deque(maxlen=4)
@@ -262,7 +275,7 @@ class _Fuser:
         topic = channel.topic
         if self.pending and message.log_time > self.pending[0].log_time_ns:
             self._resolve(now_ns=message.log_time)
-        if not self.options.sidecar:
+        if self.copy_messages:
             heapq.heappush(
                 self.heap, _Out(self._next_key(message.log_time), topic, (schema, channel, message))
             )
@@ -586,8 +599,15 @@ def fuse(
         for note in disc.notes:
             warn(note)
         f.seek(0)
-        total = sum(c.count for c in disc.channels if c.count > 0) or None
+        summary = _summary(f) if not options.sidecar and live is None else None
+        # A full copy takes the input's chunks as they are when its summary counts its
+        # messages; otherwise (no summary, or live clients to feed) message by message.
+        verbatim = summary is not None
+        needed = None if not options.sidecar and not verbatim else _needed_topics(disc)
+        total = sum(c.count for c in disc.channels if c.count > 0 and _wanted(c.topic, needed))
         with McapOutput(out, compression=options.compression) as writer:
+            if summary is not None:
+                writer.copy_recording(input_path, summary)
             sink: McapOutput | LiveTee = writer
             if live is not None:
                 from .serve import LiveTee
@@ -597,10 +617,13 @@ def fuse(
                     for key, topic in output_topics(cam.name).items():
                         live.declare_protobuf(topic, OUTPUT_TYPES[key])
                 live.declare_protobuf(EVENTS_TOPIC, Log)
-            fuser = _Fuser(disc, options, sink)
+            fuser = _Fuser(disc, options, sink, copy_messages=not options.sidecar and not verbatim)
             try:
                 for schema, channel, message in progress(
-                    messages_in_order(f, input_path), total=total, desc="fuse", unit="msg"
+                    messages_in_order(f, input_path, topics=needed),
+                    total=total or None,
+                    desc="fuse",
+                    unit="msg",
                 ):
                     fuser.feed(schema, channel, message)
                 fuser.finish()
@@ -609,7 +632,7 @@ def fuse(
             cams = fuser.summary
             if not any(c.fused for c in cams.values()):
                 raise RecordingError(_nothing_fused(input_path, disc, fuser))
-            if not options.sidecar:
+            if fuser.copy_messages:
                 writer.copy_records(f)
             tables = _tables(fuser)
             writer.metadata(
@@ -634,6 +657,28 @@ def fuse(
         if c.skipped:
             warn(f"camera {c.name}: {c.skipped} frames skipped: {'; '.join(c.skip_reasons)}")
     return FuseSummary(out, disc.lidar_topic, cams, fuser.scan_count, tables)
+
+
+def _summary(f: BinaryIO) -> Summary | None:
+    """Return the file's summary when it has statistics (what a verbatim copy needs)."""
+    try:
+        summary = make_reader(f).get_summary()
+    except (McapError, ValueError, EOFError, OSError):
+        summary = None  # damaged: the message-by-message pass says how
+    f.seek(0)
+    return summary if summary is not None and summary.statistics is not None else None
+
+
+def _needed_topics(disc: Discovery) -> list[str]:
+    """Return the topics the pass itself reads: LiDAR, images, calibrations, transforms."""
+    topics = {disc.lidar_topic, *disc.transform_topics}
+    topics |= {c.image_topic for c in disc.cameras}
+    topics |= {c.topic for c in disc.channels if c.kind == "calibration"}
+    return sorted(topics)
+
+
+def _wanted(topic: str, topics: list[str] | None) -> bool:
+    return topics is None or topic in topics
 
 
 def _tables(fuser: _Fuser) -> dict[str, Any]:

@@ -13,23 +13,20 @@ from typing import Any, BinaryIO, Literal
 
 from mcap.reader import make_reader
 from mcap.records import Schema
-from mcap.writer import CompressionType
-from mcap.writer import Writer as _McapWriter
+from mcap.summary import Summary
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from .. import __version__
 from ..errors import UsageError
+from .mcapwriter import ChunkedWriter
 
 __all__ = ["COMPRESSIONS", "Compression", "McapOutput", "check_output"]
 
 Compression = Literal["zstd", "lz4", "none"]
 # Operations the writer thread may lag behind: a few frames, so memory stays bounded.
 QUEUE_DEPTH = 64
-COMPRESSIONS: dict[str, CompressionType] = {
-    "zstd": CompressionType.ZSTD,
-    "lz4": CompressionType.LZ4,
-    "none": CompressionType.NONE,
-}
+# The chunk compression of each --compression choice, as MCAP names it.
+COMPRESSIONS: dict[str, str] = {"zstd": "zstd", "lz4": "lz4", "none": ""}
 
 
 def check_output(path: Path, *, force: bool, inputs: tuple[Path, ...] = ()) -> None:
@@ -74,7 +71,7 @@ class McapOutput:
         )
         self._tmp = Path(tmp)
         self._file = os.fdopen(fd, "wb")
-        self._writer = _McapWriter(
+        self._writer = ChunkedWriter(
             self._file, chunk_size=chunk_size, compression=COMPRESSIONS[compression]
         )
         self._writer.start(profile=profile, library=f"mcapfuse {__version__}")
@@ -144,7 +141,7 @@ class McapOutput:
             if name not in self._schemas:
                 data = build_file_descriptor_set(cls).SerializeToString()
                 self._schemas[name] = self._writer.register_schema(name, "protobuf", data)
-            cid = self._writer.register_channel(topic, "protobuf", self._schemas[name])
+            cid = self._writer.register_channel(topic, "protobuf", self._schemas[name], {})
             return cid, None
 
         channel_id = self._channel(topic, name, make)
@@ -228,6 +225,24 @@ class McapOutput:
         self._submit(
             lambda: self._writer.add_attachment(create_time_ns, log_time_ns, name, media_type, data)
         )
+
+    def copy_recording(self, path: Path, summary: Summary) -> None:
+        """Copy the whole MCAP file at `path` as it is: chunks, indexes, attachments, metadata.
+
+        `summary` is the file's summary section (with its statistics). Must come before
+        any write: the file's schema and channel ids are kept, this output's own channels
+        come after them. The file is read (in the writer thread) through its own handle.
+        """
+
+        def copy() -> None:
+            with open(path, "rb") as src:
+                self._writer.copy_data_section(src, summary)  # refuses to come after a write
+            # The copy's topics are taken: a write on one of them with another type fails.
+            for channel in summary.channels.values():
+                schema = summary.schemas.get(channel.schema_id)
+                self._channels[channel.topic] = (channel.id, schema.name if schema else "")
+
+        self._submit(copy)
 
     def copy_records(self, f: BinaryIO) -> None:
         """Copy the attachments and metadata records of the MCAP file `f`, as they are."""

@@ -1,0 +1,343 @@
+"""An MCAP writer that can also copy another file's data section as it is.
+
+The layout is that of the `mcap` library's Writer (its record classes serialise every
+record): chunked messages with a message index per chunk and channel; a summary of
+schemas, channels, statistics, chunk, attachment and metadata indexes and summary
+offsets; a footer with the summary's CRC. What the library's Writer cannot do is take
+records it did not build: `copy_data_section` appends the chunks, message indexes and
+every other data record of an input file byte for byte, keeping its schema and channel
+ids, so a full-copy output needs neither to decompress nor to recompress the input
+(zstd at its default level compresses ~180 MB/s: as long as decoding the images).
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections import defaultdict
+from collections.abc import Iterable
+from typing import BinaryIO
+
+import lz4.frame
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    McapRecord,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
+
+__all__ = ["ChunkedWriter"]
+
+MCAP0_MAGIC = b"\x89MCAP0\r\n"  # the file's first and last 8 bytes (MCAP spec)
+
+
+class ChunkedWriter:
+    """Write an MCAP file to a binary stream; see the module's docstring.
+
+    `compression` is "zstd", "lz4" or "" (none) for the chunks this writer builds;
+    copied chunks keep their own.
+    """
+
+    def __init__(self, stream: BinaryIO, *, compression: str, chunk_size: int) -> None:
+        if compression not in ("zstd", "lz4", ""):
+            raise ValueError(f"unknown chunk compression {compression!r}")
+        self._stream = stream
+        self._compression = compression
+        self._chunk_size = chunk_size
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._stats = Statistics(
+            message_count=0,
+            schema_count=0,
+            channel_count=0,
+            attachment_count=0,
+            metadata_count=0,
+            chunk_count=0,
+            message_start_time=0,
+            message_end_time=0,
+            channel_message_counts=defaultdict(int),
+        )
+        self._chunk = RecordBuilder()
+        self._chunk_messages: dict[int, list[tuple[int, int]]] = {}
+        self._chunk_times: tuple[int, int] | None = None
+        self._out = RecordBuilder()
+
+    # -- records of this writer's own
+
+    def start(self, *, profile: str, library: str) -> None:
+        self._stream.write(MCAP0_MAGIC)
+        self._emit(Header(profile=profile, library=library))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema = Schema(id=self._next_id(self._schemas), name=name, encoding=encoding, data=data)
+        self._schemas[schema.id] = schema
+        self._stats.schema_count += 1
+        schema.write(self._chunk)
+        return int(schema.id)
+
+    def register_channel(
+        self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str]
+    ) -> int:
+        channel = Channel(
+            id=self._next_id(self._channels),
+            topic=topic,
+            message_encoding=message_encoding,
+            schema_id=schema_id,
+            metadata=dict(metadata),
+        )
+        self._channels[channel.id] = channel
+        self._stats.channel_count += 1
+        channel.write(self._chunk)
+        return int(channel.id)
+
+    def add_message(
+        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
+    ) -> None:
+        self._count_message(channel_id, log_time, log_time)
+        self._chunk_messages.setdefault(channel_id, []).append((log_time, self._chunk.count))
+        t = self._chunk_times
+        self._chunk_times = (
+            (log_time, log_time) if t is None else (min(t[0], log_time), max(t[1], log_time))
+        )
+        Message(
+            channel_id=channel_id,
+            log_time=log_time,
+            publish_time=publish_time,
+            sequence=sequence,
+            data=data,
+        ).write(self._chunk)
+        if self._chunk.count > self._chunk_size:
+            self._finish_chunk()
+
+    def add_attachment(
+        self, create_time: int, log_time: int, name: str, media_type: str, data: bytes
+    ) -> None:
+        self._add_attachment(
+            Attachment(
+                create_time=create_time,
+                log_time=log_time,
+                name=name,
+                media_type=media_type,
+                data=data,
+            )
+        )
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._add_metadata(Metadata(name=name, metadata=dict(data)))
+
+    # -- another file's records, as they are
+
+    def copy_data_section(self, source: BinaryIO, summary: Summary) -> None:
+        """Append every data-section record of the MCAP file `source` unchanged.
+
+        Must come before this writer registers a schema or channel: the source's keep
+        their ids (from `summary`, the source's summary section), and this writer's
+        own take the next ones. Statistics add up the source's (`summary.statistics`,
+        required) and this writer's.
+        """
+        if self._schemas or self._channels:
+            raise ValueError("copy_data_section must come before any schema or channel")
+        stats = summary.statistics
+        if stats is None:
+            raise ValueError("the source has no statistics record to count its messages")
+        self._finish_chunk()
+        self._schemas.update(summary.schemas)
+        self._channels.update(summary.channels)
+        s = self._stats
+        s.schema_count += len(summary.schemas)
+        s.channel_count += len(summary.channels)
+        for channel_id, count in stats.channel_message_counts.items():
+            s.channel_message_counts[channel_id] += count
+        if stats.message_count:
+            self._count_times(stats.message_start_time, stats.message_end_time)
+        s.message_count += stats.message_count
+        chunk: ChunkIndex | None = None
+        for record in _data_records(source):
+            if isinstance(record, Chunk):
+                chunk = ChunkIndex(
+                    message_start_time=record.message_start_time,
+                    message_end_time=record.message_end_time,
+                    chunk_start_offset=self._stream.tell(),
+                    chunk_length=0,
+                    message_index_offsets={},
+                    message_index_length=0,
+                    compression=record.compression,
+                    compressed_size=len(record.data),
+                    uncompressed_size=record.uncompressed_size,
+                )
+                chunk.chunk_length = self._emit(record)
+                self._chunk_indexes.append(chunk)
+                s.chunk_count += 1
+            elif isinstance(record, MessageIndex) and chunk is not None:
+                chunk.message_index_offsets[record.channel_id] = self._stream.tell()
+                chunk.message_index_length += self._emit(record)
+            elif isinstance(record, Attachment):
+                self._add_attachment(record)
+            elif isinstance(record, Metadata):
+                self._add_metadata(record)
+            else:  # schemas, channels and any message outside a chunk: counted above
+                chunk = None
+                self._emit(record)
+
+    # -- the end
+
+    def finish(self) -> None:
+        """Write the last chunk, the summary and the footer (the stream stays open)."""
+        self._finish_chunk()
+        self._emit(DataEnd(data_section_crc=0))
+        start = self._stream.tell()
+        summary = RecordBuilder()
+        offsets: list[SummaryOffset] = []
+
+        def group(opcode: Opcode, records: Iterable[McapRecord]) -> None:
+            begin = summary.count
+            for r in records:
+                r.write(summary)
+            offsets.append(
+                SummaryOffset(
+                    group_opcode=opcode,
+                    group_start=start + begin,
+                    group_length=summary.count - begin,
+                )
+            )
+
+        group(Opcode.SCHEMA, self._schemas.values())
+        group(Opcode.CHANNEL, self._channels.values())
+        group(Opcode.STATISTICS, [self._stats])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, self._attachment_indexes)
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        offset_start = start + summary.count
+        for o in offsets:
+            o.write(summary)
+        data = summary.end()
+        # The footer's CRC covers the summary and the footer's fields before the CRC.
+        crc = zlib.crc32(
+            struct.pack("<BQQQ", Opcode.FOOTER, 20, start, offset_start), zlib.crc32(data)
+        )
+        self._stream.write(data)
+        self._emit(Footer(summary_start=start, summary_offset_start=offset_start, summary_crc=crc))
+        self._stream.write(MCAP0_MAGIC)
+
+    # -- helpers
+
+    @staticmethod
+    def _next_id(taken: dict[int, object]) -> int:
+        return max(taken, default=0) + 1
+
+    def _emit(self, record: McapRecord) -> int:
+        """Write one record to the stream; return its length in bytes."""
+        record.write(self._out)
+        data = self._out.end()
+        self._stream.write(data)
+        return len(data)
+
+    def _count_times(self, start: int, end: int) -> None:
+        s = self._stats
+        if s.message_count == 0:
+            s.message_start_time, s.message_end_time = start, end
+        else:
+            s.message_start_time = min(s.message_start_time, start)
+            s.message_end_time = max(s.message_end_time, end)
+
+    def _count_message(self, channel_id: int, start: int, end: int) -> None:
+        self._count_times(start, end)
+        self._stats.message_count += 1
+        self._stats.channel_message_counts[channel_id] += 1
+
+    def _add_attachment(self, a: Attachment) -> None:
+        self._finish_chunk()
+        offset = self._stream.tell()
+        length = self._emit(a)
+        self._stats.attachment_count += 1
+        self._attachment_indexes.append(
+            AttachmentIndex(
+                offset=offset,
+                length=length,
+                create_time=a.create_time,
+                log_time=a.log_time,
+                data_size=len(a.data),
+                name=a.name,
+                media_type=a.media_type,
+            )
+        )
+
+    def _add_metadata(self, m: Metadata) -> None:
+        self._finish_chunk()
+        offset = self._stream.tell()
+        length = self._emit(m)
+        self._stats.metadata_count += 1
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=m.name))
+
+    def _finish_chunk(self) -> None:
+        """Compress and write the chunk being built, with its message indexes."""
+        if self._chunk_times is None:
+            return  # no message yet; schemas and channels wait for one
+        records = self._chunk.end()
+        if self._compression == "zstd":
+            packed = zstandard.compress(records)
+        elif self._compression == "lz4":
+            packed = lz4.frame.compress(records)
+        else:
+            packed = records
+        begin, end = self._chunk_times
+        index = ChunkIndex(
+            message_start_time=begin,
+            message_end_time=end,
+            chunk_start_offset=self._stream.tell(),
+            chunk_length=0,
+            message_index_offsets={},
+            message_index_length=0,
+            compression=self._compression,
+            compressed_size=len(packed),
+            uncompressed_size=len(records),
+        )
+        index.chunk_length = self._emit(
+            Chunk(
+                compression=self._compression,
+                data=packed,
+                message_start_time=begin,
+                message_end_time=end,
+                uncompressed_crc=zlib.crc32(records),
+                uncompressed_size=len(records),
+            )
+        )
+        for channel_id, entries in self._chunk_messages.items():
+            index.message_index_offsets[channel_id] = self._stream.tell()
+            index.message_index_length += self._emit(
+                MessageIndex(channel_id=channel_id, records=entries)
+            )
+        self._chunk_indexes.append(index)
+        self._stats.chunk_count += 1
+        self._chunk_messages = {}
+        self._chunk_times = None
+
+
+def _data_records(source: BinaryIO) -> Iterable[McapRecord]:
+    """Yield the records of an MCAP file's data section, chunks whole (not opened)."""
+    source.seek(0)
+    for record in StreamReader(source, emit_chunks=True).records:
+        if isinstance(record, DataEnd):
+            return
+        if not isinstance(record, Header):
+            yield record

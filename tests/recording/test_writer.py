@@ -1,0 +1,118 @@
+"""The MCAP writer: its own files, and another file's data section copied as it is."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pytest
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from mcapfuse.recording.mcapwriter import ChunkedWriter
+from mcapfuse.recording.writer import McapOutput
+
+
+def source_file(path: Path, compression: CompressionType) -> Path:
+    """Write a file with mcap's own Writer: two channels over several chunks, extras."""
+    with path.open("wb") as f:
+        w = Writer(f, chunk_size=4096, compression=compression)
+        w.start(profile="x", library="test")
+        s = w.register_schema("raw", "jsonschema", b"{}")
+        a = w.register_channel("/a", "json", s, {"k": "v"})
+        b = w.register_channel("/b", "json", s)
+        for i in range(300):
+            w.add_message(a, log_time=1000 + 10 * i, data=b"a%d" % i * 20, publish_time=i)
+            if i % 3 == 0:
+                w.add_message(b, log_time=1005 + 10 * i, data=b"b%d" % i, publish_time=i)
+        w.add_attachment(5, 7, "calib.txt", "text/plain", b"P0: 1 2 3")
+        w.add_metadata("kitti", {"drive": "0052"})
+        w.finish()
+    return path
+
+
+def chunks(path: Path) -> list[bytes]:
+    with path.open("rb") as f:
+        return [r.data for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+
+
+@pytest.mark.parametrize("compression", [CompressionType.ZSTD, CompressionType.LZ4])
+def test_copy_keeps_the_source_and_adds_new_channels(
+    tmp_path: Path, compression: CompressionType
+) -> None:
+    src = source_file(tmp_path / "src.mcap", compression)
+    out = tmp_path / "out.mcap"
+    with src.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    with McapOutput(out, compression="zstd") as w:
+        w.copy_recording(src, summary)
+        for i in range(50):
+            w.write("/log", Log(message=f"line {i}"), 1003 + 40 * i)
+    with src.open("rb") as f:
+        reader = make_reader(f)
+        want = [(c.id, c.topic, m.log_time, m.data) for _, c, m in reader.iter_messages()]
+        src_summary = reader.get_summary()
+    with out.open("rb") as f:
+        reader = make_reader(f)
+        got = list(reader.iter_messages(log_time_order=True))
+        stats = reader.get_summary().statistics
+        attachments = [(a.name, a.data) for a in reader.iter_attachments()]
+        metadata = [(m.name, m.metadata) for m in reader.iter_metadata()]
+    # Every source message, with its channel id, and the new ones, in log-time order.
+    copied = [(c.id, c.topic, m.log_time, m.data) for _, c, m in got if c.topic != "/log"]
+    assert copied == want
+    logs = [m for _, c, m in got if c.topic == "/log"]
+    assert [Log.FromString(m.data).message for m in logs] == [f"line {i}" for i in range(50)]
+    times = [m.log_time for _, _, m in got]
+    assert times == sorted(times)
+    new_id = next(c.id for _, c, _ in got if c.topic == "/log")
+    assert new_id == max(src_summary.channels) + 1
+    # The source's chunks are in the output byte for byte, its compression kept.
+    assert set(chunks(src)) <= set(chunks(out))
+    # Statistics add up; attachments and metadata come along.
+    assert stats.message_count == len(want) + 50
+    assert stats.channel_message_counts[new_id] == 50
+    assert stats.chunk_count == len(chunks(out))
+    assert (stats.message_start_time, stats.message_end_time) == (1000, max(times))
+    assert attachments == [("calib.txt", b"P0: 1 2 3")]
+    assert metadata == [("kitti", {"drive": "0052"})]
+
+
+def test_copy_must_come_first(tmp_path: Path) -> None:
+    src = source_file(tmp_path / "src.mcap", CompressionType.ZSTD)
+    with src.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    w = ChunkedWriter(io.BytesIO(), compression="zstd", chunk_size=1024)
+    w.start(profile="", library="test")
+    w.register_schema("s", "jsonschema", b"{}")
+    with src.open("rb") as f, pytest.raises(ValueError, match="before any schema"):
+        w.copy_data_section(f, summary)
+    with pytest.raises(ValueError, match="compression"):
+        ChunkedWriter(io.BytesIO(), compression="gzip", chunk_size=1024)
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_own_files_read_back_with_indexes(tmp_path: Path, compression: str) -> None:
+    out = tmp_path / "own.mcap"
+    with McapOutput(out, compression=compression, chunk_size=2048) as w:  # type: ignore[arg-type]
+        for i in range(200):
+            w.write("/log" if i % 2 else "/other", Log(message="x" * i), 10 * i)
+        w.attach("a.txt", b"abc", 5)
+        w.metadata("m", {"a": "b"})
+    with out.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        got = [(c.topic, Log.FromString(m.data).message) for _, c, m in reader.iter_messages()]
+        assert len(list(reader.iter_attachments())) == 1
+        assert [m.name for m in reader.iter_metadata()] == ["m"]
+    assert got == [("/log" if i % 2 else "/other", "x" * i) for i in range(200)]
+    assert summary.statistics.message_count == 200
+    assert summary.statistics.chunk_count == len(summary.chunk_indexes) > 1
+    # Every chunk index points at a message index of each of its channels.
+    for index in summary.chunk_indexes:
+        assert index.message_index_offsets
+        assert index.compression == {"none": ""}.get(compression, compression)
