@@ -11,6 +11,7 @@ of workers. Memory holds a few frames, whatever the recording's length.
 from __future__ import annotations
 
 import heapq
+import itertools
 import json
 import multiprocessing
 import os
@@ -43,6 +44,7 @@ from .errors import CalibrationError, McapfuseError, RecordingError
 from .fusion.alignment import DriftEstimate, frame_drift
 from .fusion.frame import FrameResult, FrameTask, RenderOptions, fuse_frame
 from .geometry import TransformTree
+from .memory import TRIM_EVERY, release_free_memory
 from .messages import AnomalyScore, FusionMetrics
 from .recording.build import timestamp
 from .recording.decode import decode_message
@@ -157,12 +159,22 @@ def _init_worker() -> None:
     threadpool_limits(1)
 
 
+_frames_done = itertools.count(1)  # in this process
+
+
 def _fuse_or_skip(task: FrameTask) -> FrameResult | str:
-    """Run fuse_frame; return the reason instead when the frame's data is bad."""
+    """Run fuse_frame; return the reason instead when the frame's data is bad.
+
+    Every TRIM_EVERY frames this process gives its freed memory back (see
+    mcapfuse.memory), whether it is a worker or the main process fusing in place.
+    """
     try:
         return fuse_frame(task)
     except McapfuseError as err:
         return str(err)
+    finally:
+        if next(_frames_done) % TRIM_EVERY == 0:
+            release_free_memory()
 
 
 @dataclass
@@ -375,7 +387,7 @@ class _Fuser:
             camera=p.camera,
             frame_index=p.frame_index,
             image=p.image,
-            xyz=np.ascontiguousarray(scan.xyz, dtype=np.float32),
+            xyz=np.asarray(scan.xyz, dtype=np.float32),  # a view; pickling copies it
             intensity=scan.field("intensity"),
             T_cam_lidar=T,
             model=model,
@@ -419,6 +431,8 @@ class _Fuser:
         """Queue a fused frame until the frames after it complete its drift window."""
         n = self.fused_count.get(r.camera, 0)
         self.fused_count[r.camera] = n + 1
+        if self.pool is not None and (n + 1) % TRIM_EVERY == 0:
+            release_free_memory()  # the main process's own share (workers trim theirs)
         self.alignments.setdefault(r.camera, deque(maxlen=2 * DRIFT_WINDOW)).append(
             (n, r.alignment)
         )

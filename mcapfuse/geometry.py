@@ -241,8 +241,14 @@ def project_points(
     Without distortion the rectified projection P is used (K when P is all zero); with
     distortion, OpenCV's projectPoints with K and D.
     """
-    pts = np.asarray(xyz_src, dtype=np.float64).reshape(-1, 3)
-    R, t = T_cam_src[:3, :3], T_cam_src[:3, 3]
+    pts = np.asarray(xyz_src)
+    if pts.dtype not in (np.float32, np.float64):
+        pts = pts.astype(np.float64)
+    pts = pts.reshape(-1, 3)
+    # float64 transform: each product below is float64 (numpy promotes float32 columns
+    # exactly), without a float64 copy of the whole scan first.
+    T = np.asarray(T_cam_src, dtype=np.float64)
+    R, t = T[:3, :3], T[:3, 3]
     x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
     # Written out per row, not as a BLAS matmul: a (N, 3) x (3, 3) product gains nothing
     # from BLAS threads and suffers from them when the cores are busy. Depth first, so
