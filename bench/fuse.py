@@ -4,13 +4,14 @@ Builds a long KITTI raw drive (the 40 real frames of drive 0052 repeated, as har
 converts it once, then times, best of --repeat, in this invocation:
 
 * `mcapfuse fuse` with 1 worker and with every usable core (full copy, the default);
-* the codec floor (DESIGN.md): one process that reads the recording, copies every
-  message, decodes each camera image and encodes and writes the three output JPEGs
-  (overlay and depth at the image's size, the panel three times as tall): everything
-  fuse must do except the fusion itself.
+* the codec floor (DESIGN.md): one process that reads the recording, decodes each
+  camera image and encodes and writes the three output JPEGs (overlay and depth at the
+  image's size, the panel three times as tall), with the input copied as fuse copies
+  it (its chunks as they are): everything fuse must do except the fusion itself.
 
 Then the peak RSS of `mcapfuse fuse --workers 1` in a subprocess on recordings of
---memory-frames (default 100 and 1000) frames: flat means it does not grow with length.
+--memory-frames (default 100 and 1000) frames: flat means it does not grow with length
+(beyond the few numbers a frame the anomaly model and the file's index must keep).
 The machine is shared and noisy: read the ratios, not the seconds.
 
     python bench/fuse.py [--frames 400] [--repeat 2] [--memory-frames 100 1000]
@@ -40,12 +41,19 @@ from mcapfuse.types import Image
 
 
 def codec_floor(recording: Path, out: Path, quality: int = 90) -> None:
-    """Read, copy, decode each image, encode three JPEGs per image, write: no fusion."""
+    """Read, decode each image, encode three JPEGs per image, write them: no fusion.
+
+    The input is copied into the output as fuse's full copy does (its chunks as they are),
+    so the floor and fuse write the same input bytes.
+    """
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
+    with recording.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
     with recording.open("rb") as f, McapOutput(out) as w:
+        w.copy_recording(recording, summary)
         for schema, ch, m in make_reader(f).iter_messages(log_time_order=True):
-            w.write_raw(ch.topic, ch.message_encoding, schema, m.data, m.log_time, m.publish_time)
             if schema is None or schema.name != "foxglove.CompressedImage":
                 continue
             img = decode_message(schema, ch, m)

@@ -2,10 +2,12 @@
 
 One streaming pass in log-time order. Each camera image waits for the scan nearest in
 time (within max_sync_ms), then becomes a `FrameTask` fused by a pool of worker
-processes. Results come back in submission order and go, with the copied input, through
-a reorder buffer keyed by (log time, arrival sequence) that is flushed up to the oldest
-frame still in flight, so the output is in log-time order and identical for any number
-of workers. Memory holds a few frames, whatever the recording's length.
+processes. Results come back in submission order and go through a reorder buffer keyed
+by (log time, arrival sequence) that is flushed up to the oldest frame still in flight,
+so the output is in log-time order and identical for any number of workers. The full
+copy of the input is the writer's: the input's chunks as they are (or, for an input
+without a summary, every message through the same buffer). Memory holds a few frames,
+whatever the recording's length.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from .anomaly import (
     load_model,
 )
 from .console import progress, warn
-from .errors import CalibrationError, McapfuseError, RecordingError
+from .errors import CalibrationError, McapfuseError, RecordingError, UsageError
 from .fusion.alignment import DriftEstimate, frame_drift
 from .fusion.frame import FrameResult, FrameTask, RenderOptions, fuse_frame
 from .geometry import TransformTree
@@ -612,12 +614,22 @@ def fuse(
         disc = _discover(f, input_path, options)
         for note in disc.notes:
             warn(note)
+        # Fusing into a copy of a fused file would put two passes on the same channels.
+        fused = sorted(
+            {c.topic for c in disc.channels}
+            & {t for cam in disc.cameras for t in output_topics(cam.name).values()}
+        )
+        if fused and not options.sidecar:
+            raise UsageError(
+                f"{input_path} already holds fused channels ({', '.join(fused[:3])}); "
+                "fuse the original recording, or write --sidecar"
+            )
         f.seek(0)
         summary = _summary(f) if not options.sidecar and live is None else None
         # A full copy takes the input's chunks as they are when its summary counts its
         # messages; otherwise (no summary, or live clients to feed) message by message.
-        verbatim = summary is not None
-        needed = None if not options.sidecar and not verbatim else _needed_topics(disc)
+        copy_messages = not options.sidecar and summary is None
+        needed = None if copy_messages else _needed_topics(disc)
         total = sum(c.count for c in disc.channels if c.count > 0 and _wanted(c.topic, needed))
         with McapOutput(out, compression=options.compression) as writer:
             if summary is not None:
@@ -631,7 +643,7 @@ def fuse(
                     for key, topic in output_topics(cam.name).items():
                         live.declare_protobuf(topic, OUTPUT_TYPES[key])
                 live.declare_protobuf(EVENTS_TOPIC, Log)
-            fuser = _Fuser(disc, options, sink, copy_messages=not options.sidecar and not verbatim)
+            fuser = _Fuser(disc, options, sink, copy_messages=copy_messages)
             try:
                 for schema, channel, message in progress(
                     messages_in_order(f, input_path, topics=needed),

@@ -20,12 +20,14 @@ from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from kitti_reference import odometry_velo_to_image, raw_velo_to_image
 from mcap.reader import make_reader
+from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 from ros2bag import kitti_camera_pose, write_bag
 from test_convert import run_error
 
 from mcapfuse.cli import main
 from mcapfuse.convert import convert
+from mcapfuse.errors import UsageError
 from mcapfuse.fuse import FuseOptions, fuse
 from mcapfuse.recording.build import timestamp
 from mcapfuse.recording.writer import McapOutput
@@ -166,22 +168,63 @@ def test_outputs_follow_the_contract(converted: Path, tmp_path: Path) -> None:
     assert times == sorted(times)
 
 
+def raw_messages(path: Path) -> Counter[tuple[str, bytes]]:
+    """Return how many times each (topic, data) is in a file, the fused channels left out."""
+    with path.open("rb") as f:
+        return Counter(
+            (c.topic, hashlib.sha256(m.data).digest())
+            for _, c, m in make_reader(f).iter_messages()
+            if not c.topic.startswith("/fusion/")
+        )
+
+
 def test_full_copy_keeps_every_input_message(converted: Path, tmp_path: Path) -> None:
     out = tmp_path / "fused.mcap"
     fuse(converted, out, FuseOptions(workers=1))
-
-    def raw(path: Path) -> Counter[tuple[str, bytes]]:
-        with path.open("rb") as f:
-            return Counter(
-                (c.topic, hashlib.sha256(m.data).digest())
-                for _, c, m in make_reader(f).iter_messages()
-                if not c.topic.startswith("/fusion/")
-            )
-
-    assert raw(out) == raw(converted)
+    assert raw_messages(out) == raw_messages(converted)
     with out.open("rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert "kitti" in meta and meta["mcapfuse.run"]["command"] == "fuse"
+
+
+def test_full_copy_of_a_file_without_statistics(converted: Path, tmp_path: Path) -> None:
+    """Without a summary that counts its messages, the input is copied message by message."""
+    bare = tmp_path / "bare.mcap"
+    with converted.open("rb") as f, bare.open("wb") as g:
+        w = Writer(g, use_statistics=False)
+        w.start()
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            if channel.id not in channels:
+                assert schema is not None
+                if schema.id not in schemas:
+                    schemas[schema.id] = w.register_schema(
+                        schema.name, schema.encoding, schema.data
+                    )
+                channels[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding, schemas[schema.id]
+                )
+            w.add_message(
+                channels[channel.id], message.log_time, message.data, message.publish_time
+            )
+        w.finish()
+    with bare.open("rb") as f:
+        assert make_reader(f).get_summary().statistics is None
+    out = tmp_path / "out.mcap"
+    fuse(bare, out, FuseOptions(workers=1))
+    assert raw_messages(out) == raw_messages(converted)
+    with out.open("rb") as f:
+        assert make_reader(f).get_summary().statistics.message_count > 0
+
+
+def test_a_fused_file_is_not_fused_again_into_itself(converted: Path, tmp_path: Path) -> None:
+    once = tmp_path / "once.mcap"
+    fuse(converted, once, FuseOptions(workers=1))
+    with pytest.raises(UsageError, match=r"already holds fused channels \(/fusion/"):
+        fuse(once, tmp_path / "twice.mcap", FuseOptions(workers=1))
+    assert not (tmp_path / "twice.mcap").exists()
+    fuse(once, tmp_path / "side.mcap", FuseOptions(workers=1, sidecar=True))  # apart: fine
 
 
 def test_sidecar_holds_only_new_channels(converted: Path, tmp_path: Path) -> None:
