@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import best_of, machine_info, make_long_drive, run_peak_rss
 
 from mcapfuse.convert import ConvertOptions, convert
-from mcapfuse.fuse import FuseOptions, default_workers, fuse
+from mcapfuse.fuse import ZSTD_LEVEL, FuseOptions, default_workers, fuse
 from mcapfuse.imaging import decode_image
 from mcapfuse.recording.decode import decode_message
 from mcapfuse.recording.writer import McapOutput
@@ -44,14 +44,15 @@ def codec_floor(recording: Path, out: Path, quality: int = 90) -> None:
     """Read, decode each image, encode three JPEGs per image, write them: no fusion.
 
     The input is copied into the output as fuse's full copy does (its chunks as they are),
-    so the floor and fuse write the same input bytes.
+    and the JPEGs compressed as fuse compresses its channels, so the floor and fuse write
+    the same way.
     """
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
     with recording.open("rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
-    with recording.open("rb") as f, McapOutput(out) as w:
+    with recording.open("rb") as f, McapOutput(out, zstd_level=ZSTD_LEVEL) as w:
         w.copy_recording(recording, summary)
         for schema, ch, m in make_reader(f).iter_messages(log_time_order=True):
             if schema is None or schema.name != "foxglove.CompressedImage":

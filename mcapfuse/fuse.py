@@ -18,6 +18,7 @@ import json
 import multiprocessing
 import os
 from collections import deque
+from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -51,7 +52,7 @@ from .messages import AnomalyScore, FusionMetrics
 from .recording.build import timestamp
 from .recording.decode import decode_message
 from .recording.discover import Discovery, discover
-from .recording.read import messages_in_order, open_binary, resolve_input
+from .recording.read import messages_in_order, open_binary, prefetch, resolve_input
 from .recording.writer import Compression, McapOutput, check_output
 from .report import CameraFrames, message_fields, summarise
 from .types import CameraModel, Image, PointCloud
@@ -64,6 +65,11 @@ __all__ = ["EVENTS_TOPIC", "FuseOptions", "FuseSummary", "fuse", "list_channels"
 EVENTS_TOPIC = "/fusion/events"
 # Fewer frames than this give an Isolation Forest nothing to learn "normal" from.
 MIN_FRAMES_TO_FIT = 8
+# zstd level of the fused channels: JPEGs do not compress and the point annotations
+# compress to 0.37 at level 1 against 0.35 at 3, at twice the speed (~3 ms a frame).
+ZSTD_LEVEL = 1
+# Messages the reading thread may decode ahead of the pass (a few frames' worth).
+PREFETCH_MESSAGES = 8
 # Frames whose edge alignment the drift estimate of a frame sums (centred on it).
 DRIFT_WINDOW = 10
 
@@ -285,7 +291,14 @@ class _Fuser:
 
     # -- input
 
-    def feed(self, schema: Schema | None, channel: Channel, message: Message) -> None:
+    def decoded_topics(self) -> set[str]:
+        """Return the topics whose messages `feed` wants decoded."""
+        return {self.disc.lidar_topic, *self.image_topics, *self.disc.transform_topics} | (
+            self.calib_topics
+        )
+
+    def feed(self, schema: Schema | None, channel: Channel, message: Message, decoded: Any) -> None:
+        """Take one input message; `decoded` is `decode(...)` of it (see decoded_topics)."""
         topic = channel.topic
         if self.pending and message.log_time > self.pending[0].log_time_ns:
             self._resolve(now_ns=message.log_time)
@@ -294,7 +307,7 @@ class _Fuser:
                 self.heap, _Out(self._next_key(message.log_time), topic, (schema, channel, message))
             )
         if topic == self.disc.lidar_topic:
-            cloud = self._decode(schema, channel, message)
+            cloud = self._decoded(channel, decoded)
             if isinstance(cloud, PointCloud):
                 self.scans.append(cloud)
                 self.scan_count += 1
@@ -303,32 +316,31 @@ class _Fuser:
             index = self.frame_counter[cam.name]
             self.frame_counter[cam.name] += 1
             self.summary[cam.name].images += 1
-            image = self._decode(schema, channel, message)
+            image = self._decoded(channel, decoded)
             if isinstance(image, Image):
                 key = self._next_key(message.log_time)
                 self.pending.append(_PendingImage(key, cam.name, index, image, message.log_time))
             else:
                 self._skip(cam.name, index, self.bad_reasons.get(topic, "not an image"))
         elif topic in self.disc.transform_topics:
-            for tf in self._decode(schema, channel, message) or []:
+            for tf in self._decoded(channel, decoded) or []:
                 self.tree.add(tf)
         elif topic in self.calib_topics:
-            model = self._decode(schema, channel, message)
+            model = self._decoded(channel, decoded)
             if isinstance(model, CameraModel):
                 self.calibrations[topic] = model
                 self.calibrations_by_frame[model.frame_id] = model
         self._collect(block=False)
         self._flush()
 
-    def _decode(self, schema: Schema | None, channel: Channel, message: Message) -> Any:
-        """Decode a sensor message; a malformed one is counted, reported and left out."""
-        try:
-            return decode_message(schema, channel, message)
-        except RecordingError as err:
+    def _decoded(self, channel: Channel, decoded: Any) -> Any:
+        """Return a decoded message; a malformed one is counted, reported and left out."""
+        if isinstance(decoded, RecordingError):
             self.bad_messages[channel.topic] = self.bad_messages.get(channel.topic, 0) + 1
             if channel.topic not in self.bad_reasons:
-                self.bad_reasons[channel.topic] = str(err)
+                self.bad_reasons[channel.topic] = str(decoded)
             return None
+        return decoded
 
     # -- pairing
 
@@ -631,7 +643,7 @@ def fuse(
         copy_messages = not options.sidecar and summary is None
         needed = None if copy_messages else _needed_topics(disc)
         total = sum(c.count for c in disc.channels if c.count > 0 and _wanted(c.topic, needed))
-        with McapOutput(out, compression=options.compression) as writer:
+        with McapOutput(out, compression=options.compression, zstd_level=ZSTD_LEVEL) as writer:
             if summary is not None:
                 writer.copy_recording(input_path, summary)
             sink: McapOutput | LiveTee = writer
@@ -645,13 +657,14 @@ def fuse(
                 live.declare_protobuf(EVENTS_TOPIC, Log)
             fuser = _Fuser(disc, options, sink, copy_messages=copy_messages)
             try:
-                for schema, channel, message in progress(
-                    messages_in_order(f, input_path, topics=needed),
+                stream = _decode_in_order(f, input_path, needed, fuser.decoded_topics())
+                for schema, channel, message, decoded in progress(
+                    prefetch(stream, depth=PREFETCH_MESSAGES),
                     total=total or None,
                     desc="fuse",
                     unit="msg",
                 ):
-                    fuser.feed(schema, channel, message)
+                    fuser.feed(schema, channel, message, decoded)
                 fuser.finish()
             finally:
                 fuser.close()
@@ -683,6 +696,21 @@ def fuse(
         if c.skipped:
             warn(f"camera {c.name}: {c.skipped} frames skipped: {'; '.join(c.skip_reasons)}")
     return FuseSummary(out, disc.lidar_topic, cams, fuser.scan_count, tables)
+
+
+def _decode_in_order(
+    f: BinaryIO, path: Path, topics: list[str] | None, decode: set[str]
+) -> Iterator[tuple[Schema | None, Channel, Message, Any]]:
+    """Yield the messages of `topics` in log-time order, with those of `decode` decoded
+    (None for the others; the RecordingError for a malformed one)."""
+    for schema, channel, message in messages_in_order(f, path, topics=topics):
+        decoded: Any = None
+        if channel.topic in decode:
+            try:
+                decoded = decode_message(schema, channel, message)
+            except RecordingError as err:
+                decoded = err
+        yield schema, channel, message, decoded
 
 
 def _summary(f: BinaryIO) -> Summary | None:

@@ -213,17 +213,17 @@ def depth_discontinuities(
     azimuth = np.arctan2(y, x)
     if rings is not None and valid is not None:
         rings = rings[valid]
-    order, line = _scan_lines(azimuth, x, y, z, rings, ring_spacing_deg)
+    order, step, new_line = _scan_lines(azimuth, x, y, z, rings, ring_spacing_deg)
     if order is not None:
-        azimuth, range_m = azimuth[order], range_m[order]
-    gap = np.abs(_wrap(np.diff(azimuth))) > math.radians(max_gap_deg)
+        range_m = range_m[order]
     jump = np.diff(range_m)  # r_{i+1} - r_i
-    jump[gap | (line[1:] != line[:-1])] = 0.0
+    jump[(np.abs(step) > math.radians(max_gap_deg)) | new_line] = 0.0
     # Point i sees r_{i+1} - r_i = jump[i] ahead and r_{i-1} - r_i = -jump[i-1] behind.
     rise = np.zeros(range_m.size, np.float32)
     rise[:-1] = jump
     np.maximum(rise[1:], -jump, out=rise[1:])
-    x_i = np.power(np.maximum(rise, 0.0), DEPTH_GAMMA)
+    np.maximum(rise, 0.0, out=rise)
+    x_i = np.sqrt(rise) if DEPTH_GAMMA == 0.5 else np.power(rise, DEPTH_GAMMA)
     x_i[x_i <= min_weight] = 0.0
     if order is not None:
         valid = order if valid is None else valid[order]
@@ -240,8 +240,10 @@ def _scan_lines(
     z: npt.NDArray[np.float32],
     ring: npt.NDArray[np.generic] | None,
     ring_spacing_deg: float,
-) -> tuple[npt.NDArray[np.intp] | None, npt.NDArray[np.int64]]:
-    """Return the order to walk the points in (None: as stored) and each one's line id."""
+) -> tuple[npt.NDArray[np.intp] | None, npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
+    """Return the order to walk the points in (None: as stored), the azimuth step from
+    each point to the next in that order (wrapped to [-pi, pi]) and whether the next one
+    starts a new line."""
     if ring is None:
         step = _wrap(np.diff(azimuth))
         forward = np.count_nonzero(step > 0)
@@ -253,14 +255,13 @@ def _scan_lines(
             # where a ring ends and the next one starts.
             turn = direction * azimuth
             turn[turn < 0] += np.float32(2 * np.pi)
-            line = np.zeros(azimuth.size, np.int64)
-            np.cumsum(np.diff(turn) < -np.pi, out=line[1:])
-            return None, line
+            return None, step, np.diff(turn) < -np.pi
         ring = np.rint(np.arctan2(z, np.hypot(x, y)) / np.float32(math.radians(ring_spacing_deg)))
     ring_id = np.asarray(ring).astype(np.int64)
     # One sort key: the ring, then the azimuth shifted to [0, 2 pi] < 8.
     order = np.argsort(ring_id * 8.0 + (azimuth + np.pi), kind="stable")
-    return order, ring_id[order]
+    ring_id = ring_id[order]
+    return order, _wrap(np.diff(azimuth[order])), ring_id[1:] != ring_id[:-1]
 
 
 def _wrap(angle_rad: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:

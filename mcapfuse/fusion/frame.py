@@ -29,7 +29,14 @@ from .metrics import (
     image_quality,
     lidar_quality,
 )
-from .render import encode_jpeg, point_footprint, render_depth, render_overlay, render_panel
+from .render import (
+    encode_jpeg,
+    label_panel,
+    panel_views,
+    point_footprint,
+    render_depth,
+    render_overlay,
+)
 
 __all__ = ["FrameResult", "FrameTask", "RenderOptions", "fuse_frame"]
 
@@ -121,14 +128,14 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         proj.depth_m, near_m=o.near_m, far_m=o.far_m, colormap=o.colormap, norm=o.depth_norm
     )
     footprint = point_footprint(image.shape, proj, radius=o.radius)
-    depth = render_depth(image.shape, proj, colours, footprint=footprint)
-    overlay = render_overlay(
-        image, proj, colours, alpha=o.alpha, footprint=footprint, depth_view=depth
+    # The views are drawn in the panel's lower thirds and encoded from there before the
+    # panel gets its labels: one image buffer for the three outputs, no copies.
+    panel, depth, overlay = panel_views(image)
+    render_depth(image.shape, proj, colours, footprint=footprint, out=depth)
+    render_overlay(
+        image, proj, colours, alpha=o.alpha, footprint=footprint, depth_view=depth, out=overlay
     )
     metrics = frame_metrics(len(task.xyz), proj, n_nonfinite=count_nonfinite(task.xyz))
-    panel = render_panel(
-        image, depth, overlay, metric_lines(task.frame_index, metrics, task.sync_offset_ms)
-    )
     stamp = timestamp(task.image.timestamp_ns)
 
     def jpeg(view: npt.NDArray[np.uint8]) -> bytes:
@@ -138,12 +145,14 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         )
         return bytes(message.SerializeToString())
 
+    overlay_msg, depth_msg = jpeg(overlay), jpeg(depth)
+    label_panel(panel, metric_lines(task.frame_index, metrics, task.sync_offset_ms))
     return FrameResult(
         camera=task.camera,
         frame_index=task.frame_index,
         timestamp_ns=task.image.timestamp_ns,
-        overlay=jpeg(overlay),
-        depth=jpeg(depth),
+        overlay=overlay_msg,
+        depth=depth_msg,
         panel=jpeg(panel),
         points=points_annotation_bytes(
             task.image.timestamp_ns,
@@ -161,9 +170,19 @@ def fuse_frame(task: FrameTask) -> FrameResult:
 
 
 def _alignment(image: npt.NDArray[np.uint8], task: FrameTask, model: CameraModel) -> FloatArray:
-    """Score the recorded extrinsic and small rotations of it (Levinson and Thrun 2013)."""
-    weights = depth_discontinuities(task.xyz)
+    """Score the recorded extrinsic and small rotations of it (Levinson and Thrun 2013).
+
+    Depth edges are looked for only among the points in front of the camera (camera
+    z > 0): no rotation of a few degrees brings the others into view, and the scan-line
+    neighbours of those it can bring in are in front too (the half-space reaches 90
+    degrees from the optical axis), so their weights are those of the whole scan.
+    """
+    T = task.T_cam_lidar
+    x, y, z = task.xyz[:, 0], task.xyz[:, 1], task.xyz[:, 2]
+    with np.errstate(invalid="ignore", over="ignore"):
+        front = task.xyz[T[2, 0] * x + T[2, 1] * y + T[2, 2] * z + T[2, 3] > 0]
+    weights = depth_discontinuities(front)
     edges = weights > 0
     return perturbation_scores(
-        edge_map(image, scale=EDGE_SCALE), task.xyz[edges], weights[edges], task.T_cam_lidar, model
+        edge_map(image, scale=EDGE_SCALE), front[edges], weights[edges], T, model
     )

@@ -23,6 +23,8 @@ from ..geometry import Projection
 __all__ = [
     "Footprint",
     "encode_jpeg",
+    "label_panel",
+    "panel_views",
     "point_footprint",
     "render_depth",
     "render_overlay",
@@ -126,9 +128,19 @@ def _footprint(
     return footprint
 
 
-def _paint(fp: Footprint, colours: npt.NDArray[np.uint8]) -> ImageArray:
+def _canvas(shape: tuple[int, int], out: ImageArray | None) -> ImageArray:
+    """Return `out` (checked to be a C-contiguous (H, W, 3) uint8 array), or a new one."""
+    if out is None:
+        return np.empty((*shape, 3), dtype=np.uint8)
+    if out.shape != (*shape, 3) or out.dtype != np.uint8 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a contiguous {(*shape, 3)} uint8 array, not {out.shape}")
+    return out
+
+
+def _paint(fp: Footprint, colours: npt.NDArray[np.uint8], out: ImageArray | None) -> ImageArray:
     """Return a black (H, W, 3) image with each covered pixel in its point's colour."""
-    out = np.zeros((*fp.shape, 3), dtype=np.uint8)
+    out = _canvas(fp.shape, out)
+    out.fill(0)
     # Viewing each 3-byte pixel as one element makes the scatter 1-D, about 2x faster
     # than assigning (K, 3) rows.
     pixel = np.dtype((np.void, 3))
@@ -153,6 +165,7 @@ def render_overlay(
     alpha: float = 0.85,
     footprint: Footprint | None = None,
     depth_view: npt.NDArray[np.uint8] | None = None,
+    out: ImageArray | None = None,
 ) -> ImageArray:
     """Return a copy of the image with the points drawn over it, blended at `alpha`.
 
@@ -162,18 +175,21 @@ def render_overlay(
     `footprint`, from `point_footprint` for this image size, saves recomputing it when
     the overlay and the depth view are both drawn (`radius` is then unused), and
     `depth_view`, `render_depth` of the same footprint and colours, saves painting again.
+    With `out` (a contiguous (H, W, 3) uint8 array, such as a third of a panel), the
+    overlay is drawn there and `out` returned.
     """
     _check_colours(colours, proj)
     image = _as_bgr(image_bgr)
     fp = _footprint(image.shape, proj, radius, footprint)
-    layer = _paint(fp, colours) if depth_view is None else depth_view
+    layer = _paint(fp, colours, None) if depth_view is None else depth_view
     if layer.shape != image.shape:
         raise ValueError(f"depth view is {layer.shape}, image is {image.shape}")
     # Blending the whole image and copying back the covered pixels is faster than
     # blending the gathered pixels; cv2 rounds to nearest.
     blended = cv2.addWeighted(layer, alpha, image, 1.0 - alpha, 0.0)
-    out = image.copy()
-    cv2.copyTo(blended, fp.mask, out)
+    out = _canvas(fp.shape, out)
+    np.copyto(out, image)
+    np.copyto(out, blended, where=fp.mask.view(bool)[:, :, None])
     return out
 
 
@@ -184,14 +200,15 @@ def render_depth(
     *,
     radius: int = 2,
     footprint: Footprint | None = None,
+    out: ImageArray | None = None,
 ) -> ImageArray:
     """Return an (H, W, 3) uint8 BGR image of the points alone, on black.
 
     `shape` is the camera image's shape (H, W, ...); `colours` (M, 3) uint8 BGR;
-    `footprint` as for `render_overlay`.
+    `footprint` and `out` as for `render_overlay`.
     """
     _check_colours(colours, proj)
-    return _paint(_footprint(shape, proj, radius, footprint), colours)
+    return _paint(_footprint(shape, proj, radius, footprint), colours, out)
 
 
 def _put_lines(img: ImageArray, lines: Sequence[str], scale: float) -> None:
@@ -221,22 +238,38 @@ def render_panel(
 ) -> ImageArray:
     """Return the camera, LiDAR depth and fusion views stacked top to bottom, (3H, W, 3).
 
-    Each view is labelled at its top left; `lines` (the frame's metrics) are written
-    under the depth view's label, where KITTI's LiDAR leaves the top of the view black.
-    The three views must share (H, W); grey images are converted to BGR. Text scales
-    with the width (0.6 at KITTI's 1242 px).
+    Each view is labelled at its top left (see `label_panel`). The three views must share
+    (H, W); grey images are converted to BGR.
     """
     views = [_as_bgr(v) for v in (image, depth_img, overlay)]
     hw = {v.shape[:2] for v in views}
     if len(hw) != 1:
         raise ValueError(f"panel views differ in size: {[v.shape[:2] for v in views]}")
     panel = np.concatenate(views, axis=0)
-    height, width = views[0].shape[:2]
+    label_panel(panel, lines)
+    return panel
+
+
+def panel_views(image: npt.NDArray[np.uint8]) -> tuple[ImageArray, ImageArray, ImageArray]:
+    """Return a (3H, W, 3) panel holding the (BGR) camera image in its top third, and its
+    two lower thirds, where `render_depth` and `render_overlay` can draw (`out=`)."""
+    bgr = _as_bgr(image)
+    height = bgr.shape[0]
+    panel = np.empty((3 * height, *bgr.shape[1:]), dtype=np.uint8)
+    panel[:height] = bgr
+    return panel, panel[height : 2 * height], panel[2 * height :]
+
+
+def label_panel(panel: ImageArray, lines: Sequence[str]) -> None:
+    """Label the three views of a (3H, W, 3) panel in place ("camera", "LiDAR depth",
+    "fusion"), writing `lines` (the frame's metrics) under the depth view's label, where
+    KITTI's LiDAR leaves the top of the view black. Text scales with the width (0.6 at
+    KITTI's 1242 px)."""
+    height, width = panel.shape[0] // 3, panel.shape[1]
     scale = max(0.4, width / 2070)
     for k, label in enumerate(PANEL_LABELS):
         view = panel[k * height : (k + 1) * height]
         _put_lines(view, [label, *lines] if k == 1 else [label], scale)
-    return panel
 
 
 def encode_jpeg(img: npt.NDArray[np.uint8], quality: int = 90) -> bytes:

@@ -51,15 +51,19 @@ MCAP0_MAGIC = b"\x89MCAP0\r\n"  # the file's first and last 8 bytes (MCAP spec)
 class ChunkedWriter:
     """Write an MCAP file to a binary stream; see the module's docstring.
 
-    `compression` is "zstd", "lz4" or "" (none) for the chunks this writer builds;
-    copied chunks keep their own.
+    `compression` is "zstd" (at `zstd_level`; 3 is zstd's and the mcap library's
+    default), "lz4" or "" (none) for the chunks this writer builds; copied chunks keep
+    their own.
     """
 
-    def __init__(self, stream: BinaryIO, *, compression: str, chunk_size: int) -> None:
+    def __init__(
+        self, stream: BinaryIO, *, compression: str, chunk_size: int, zstd_level: int = 3
+    ) -> None:
         if compression not in ("zstd", "lz4", ""):
             raise ValueError(f"unknown chunk compression {compression!r}")
         self._stream = stream
         self._compression = compression
+        self._zstd = zstandard.ZstdCompressor(level=zstd_level)
         self._chunk_size = chunk_size
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
@@ -295,7 +299,7 @@ class ChunkedWriter:
             return  # no message yet; schemas and channels wait for one
         records = self._chunk.end()
         if self._compression == "zstd":
-            packed = zstandard.compress(records)
+            packed = self._zstd.compress(records)
         elif self._compression == "lz4":
             packed = lz4.frame.compress(records)
         else:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+import queue
+import threading
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, TypeVar
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -12,7 +14,9 @@ from mcap.records import Channel, Message, Schema
 
 from ..errors import RecordingError
 
-__all__ = ["messages_in_order", "open_binary", "resolve_input"]
+__all__ = ["messages_in_order", "open_binary", "prefetch", "resolve_input"]
+
+T = TypeVar("T")
 
 
 def resolve_input(path: Path) -> Path:
@@ -68,3 +72,52 @@ def messages_in_order(
         yield from reader.iter_messages(topics=topics, log_time_order=True)
     except (McapError, ValueError, EOFError, OSError) as err:
         raise RecordingError(f"{path}: the recording is damaged or truncated ({err})") from err
+
+
+_END = object()
+
+
+class _Failure:
+    def __init__(self, error: BaseException) -> None:
+        self.error = error
+
+
+def prefetch(items: Iterable[T], *, depth: int) -> Iterator[T]:
+    """Yield `items`, produced by a background thread at most `depth` items ahead.
+
+    What makes items (file reads, zstd decompression, numpy copies) mostly runs without
+    the GIL, so it overlaps the caller's work. An exception in the thread is raised
+    here, after the items before it; closing the generator early stops the thread.
+    """
+    ready: queue.Queue[object] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(item: object) -> bool:
+        while not stop.is_set():
+            try:
+                ready.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put(item):
+                    return
+        except BaseException as err:  # handed to the consumer
+            put(_Failure(err))
+            return
+        put(_END)
+
+    thread = threading.Thread(target=produce, name="mcap-reader", daemon=True)
+    thread.start()
+    try:
+        while (item := ready.get()) is not _END:
+            if isinstance(item, _Failure):
+                raise item.error
+            yield item  # type: ignore[misc]
+    finally:
+        stop.set()
+        thread.join()

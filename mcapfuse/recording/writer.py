@@ -63,6 +63,7 @@ class McapOutput:
         *,
         compression: Compression = "zstd",
         chunk_size: int = 1024 * 1024,
+        zstd_level: int = 3,
         profile: str = "",
     ) -> None:
         self.path = Path(path)
@@ -72,7 +73,10 @@ class McapOutput:
         self._tmp = Path(tmp)
         self._file = os.fdopen(fd, "wb")
         self._writer = ChunkedWriter(
-            self._file, chunk_size=chunk_size, compression=COMPRESSIONS[compression]
+            self._file,
+            chunk_size=chunk_size,
+            compression=COMPRESSIONS[compression],
+            zstd_level=zstd_level,
         )
         self._writer.start(profile=profile, library=f"mcapfuse {__version__}")
         self._schemas: dict[tuple[str, str, bytes] | str, int] = {}

@@ -31,9 +31,10 @@ from mcapfuse.fusion.alignment import (
     inverse_distance_transform,
     perturbation_scores,
 )
+from mcapfuse.fusion.frame import FrameTask, RenderOptions, fuse_frame
 from mcapfuse.geometry import project_points
 from mcapfuse.kitti.calibration import read_raw_calib
-from mcapfuse.types import CameraModel
+from mcapfuse.types import CameraModel, Image
 
 ALPHA, GAMMA = 1.0 / 3.0, 0.98
 
@@ -430,3 +431,28 @@ def test_two_degree_drift_about_each_axis_is_detected(
         assert estimate.suspect, (start, estimate)
         assert estimate.extrinsic_error_deg == pytest.approx(2.0, abs=0.75), (start, estimate)
         assert estimate.axis_errors_deg[axis] == pytest.approx(drift_deg, abs=0.75)
+
+
+def test_fused_frame_scores_equal_those_of_the_whole_scan(kitti: KittiFrames) -> None:
+    """fuse_frame looks for depth edges in front of the camera only: same scores."""
+    for i in (0, 17, 39):
+        png = (DRIVE_0052 / f"image_02/data/{i:010d}.png").read_bytes()
+        scan = np.fromfile(DRIVE_0052 / f"velodyne_points/data/{i:010d}.bin", np.float32)
+        xyz = scan.reshape(-1, 4)[:, :3]
+        task = FrameTask(
+            camera="02",
+            frame_index=i,
+            image=Image(timestamp_ns=0, frame_id="cam", encoding="png", data=png),
+            xyz=xyz,
+            intensity=None,
+            T_cam_lidar=kitti.T_cam_lidar,
+            model=kitti.camera,
+            sync_offset_ms=0.0,
+            options=RenderOptions(),
+        )
+        w = depth_discontinuities(xyz)  # over the whole scan
+        edge = edge_map(
+            cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), scale=EDGE_SCALE
+        )
+        whole = perturbation_scores(edge, xyz[w > 0], w[w > 0], kitti.T_cam_lidar, kitti.camera)
+        np.testing.assert_allclose(fuse_frame(task).alignment, whole, rtol=1e-12)

@@ -14,6 +14,7 @@ from mcapfuse.fusion import (
     render_overlay,
     render_panel,
 )
+from mcapfuse.fusion.render import label_panel, panel_views
 
 from .conftest import make_projection
 
@@ -228,3 +229,28 @@ def test_encode_jpeg_round_trips(shape: tuple[int, ...]) -> None:
     assert back.shape == img.shape
     assert np.abs(back.astype(int) - img).mean() < 2.0
     assert len(encode_jpeg(noise_image(), quality=30)) < len(encode_jpeg(noise_image(), 95))
+
+
+@pytest.mark.parametrize("grey", [False, True])
+def test_views_drawn_into_a_panel_equal_the_panel_of_separate_views(grey: bool) -> None:
+    rng = np.random.default_rng(8)
+    n = 300
+    uv = np.column_stack([rng.uniform(0, W, n), rng.uniform(0, H, n)])
+    depth = rng.uniform(1.0, 80.0, n)
+    colours = rng.integers(0, 256, (n, 3), dtype=np.uint8)
+    proj = make_projection([tuple(p) for p in uv.tolist()], depth.tolist())
+    image = noise_image(9)[:, :, 0] if grey else noise_image(9)
+    fp = point_footprint((H, W), proj, radius=2)
+    lines = ["frame 3", "coverage 12.00 %"]
+    depth_view = render_depth((H, W), proj, colours, footprint=fp)
+    overlay = render_overlay(image, proj, colours, footprint=fp)
+    expected = render_panel(image, depth_view, overlay, lines)
+    panel, d, o = panel_views(image)
+    render_depth((H, W), proj, colours, footprint=fp, out=d)
+    render_overlay(image, proj, colours, footprint=fp, depth_view=d, out=o)
+    np.testing.assert_array_equal(d, depth_view)  # before labelling: the clean views
+    np.testing.assert_array_equal(o, overlay)
+    label_panel(panel, lines)
+    np.testing.assert_array_equal(panel, expected)
+    with pytest.raises(ValueError, match="contiguous"):
+        render_depth((H, W), proj, colours, footprint=fp, out=np.zeros((H, W + 1, 3), np.uint8))
