@@ -47,7 +47,7 @@ from .errors import CalibrationError, McapfuseError, RecordingError, UsageError
 from .fusion.alignment import DriftEstimate, frame_drift
 from .fusion.frame import FrameResult, FrameTask, RenderOptions, fuse_frame
 from .geometry import TransformTree
-from .memory import TRIM_EVERY, release_free_memory
+from .memory import TRIM_EVERY, keep_freed_memory, release_free_memory
 from .messages import AnomalyScore, FusionMetrics
 from .recording.build import timestamp
 from .recording.decode import decode_message
@@ -165,6 +165,7 @@ def _init_worker() -> None:
     # One process per core already: OpenCV or BLAS threads would only oversubscribe.
     cv2.setNumThreads(1)
     threadpool_limits(1)
+    keep_freed_memory()
 
 
 _frames_done = itertools.count(1)  # in this process
@@ -622,6 +623,7 @@ def fuse(
     """
     input_path, out = resolve_input(Path(input_path)), Path(out)
     check_output(out, force=options.force, inputs=(input_path,))
+    keep_freed_memory()  # this process's allocator, for the pass (see mcapfuse.memory)
     with open_binary(input_path) as f:
         disc = _discover(f, input_path, options)
         for note in disc.notes:
