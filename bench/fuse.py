@@ -1,7 +1,8 @@
 """Benchmark `mcapfuse fuse` against the codec floor, and its memory, in one run.
 
 Builds a long KITTI raw drive (the 40 real frames of drive 0052 repeated, as hard links),
-converts it once, then times, best of --repeat, in this invocation:
+converts it once, then times, best of --repeat rounds (each round runs all three, so a
+slow spell of the shared machine hits them alike), in this invocation:
 
 * `mcapfuse fuse` with 1 worker and with every usable core (full copy, the default);
 * the codec floor (DESIGN.md): one process that reads the recording, decodes each
@@ -14,7 +15,7 @@ Then the peak RSS of `mcapfuse fuse --workers 1` in a subprocess on recordings o
 (beyond the few numbers a frame the anomaly model and the file's index must keep).
 The machine is shared and noisy: read the ratios, not the seconds.
 
-    python bench/fuse.py [--frames 400] [--repeat 2] [--memory-frames 100 1000]
+    python bench/fuse.py [--frames 400] [--repeat 2] [--memory-frames 100 1000] [--tmp /dev/shm]
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import argparse
 import shutil
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -85,17 +87,17 @@ def main(argv: list[str] | None = None) -> int:
         def clean() -> None:
             out.unlink(missing_ok=True)
 
-        floor = best_of(lambda: codec_floor(recording, out), args.repeat, setup=clean)
-        one = best_of(
-            lambda: fuse(recording, out, FuseOptions(workers=1, force=True)),
-            args.repeat,
-            setup=clean,
-        )
-        many = best_of(
-            lambda: fuse(recording, out, FuseOptions(workers=cores, force=True)),
-            args.repeat,
-            setup=clean,
-        )
+        runs: dict[str, Callable[[], object]] = {
+            "floor": lambda: codec_floor(recording, out),
+            "one": lambda: fuse(recording, out, FuseOptions(workers=1, force=True)),
+            "many": lambda: fuse(recording, out, FuseOptions(workers=cores, force=True)),
+        }
+        # Round by round, so a slow spell of the machine hits every run alike.
+        best = dict.fromkeys(runs, float("inf"))
+        for _ in range(max(1, args.repeat)):
+            for name, run in runs.items():
+                best[name] = min(best[name], best_of(run, 1, setup=clean))
+        floor, one, many = best["floor"], best["one"], best["many"]
         n = args.frames
         print(
             f"### mcapfuse fuse: {n} KITTI frames (1242x375 PNG + 120k-point scans), "
