@@ -368,7 +368,12 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("--colormap", choices=["jet", "turbo"], default="jet")
     f.add_argument("--point-radius", type=int, default=2, choices=range(0, 9), metavar="0-8")
     f.add_argument("--jpeg-quality", type=int, default=90, choices=range(1, 101), metavar="1-100")
-    f.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd")
+    f.add_argument(
+        "--compression",
+        choices=["zstd", "lz4", "none"],
+        default="zstd",
+        help="of the new channels' chunks (a full copy keeps the input's chunks as they are)",
+    )
     f.add_argument("--force", action="store_true", help="overwrite an existing output")
     _anomaly_options(f)
     f.add_argument(

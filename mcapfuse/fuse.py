@@ -619,7 +619,8 @@ def fuse(
 ) -> FuseSummary:
     """Fuse a recording into `out` (full copy, or only the new channels with sidecar).
 
-    Raises McapfuseError subclasses on bad input; nothing is written then.
+    Raises McapfuseError subclasses on bad input; nothing is written then. Tunes this
+    process's allocator (glibc) for the pass, see `mcapfuse.memory.keep_freed_memory`.
     """
     input_path, out = resolve_input(Path(input_path)), Path(out)
     check_output(out, force=options.force, inputs=(input_path,))
