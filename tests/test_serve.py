@@ -15,6 +15,7 @@ import socket
 import struct
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -448,3 +449,46 @@ def test_ctrl_c_stops_cleanly(recording: Path) -> None:
     assert summary.passes == 0 and summary.messages == 0 and summary.channels == 4
     with socket.socket() as s:
         s.bind(("127.0.0.1", port))  # released
+
+
+def test_fuse_live_streams_the_fused_channels_and_writes_the_whole_file(
+    small_raw_drive: Path, tmp_path: Path
+) -> None:
+    """fuse --live: fused messages (serialised in the workers) reach a client; the file
+    still holds every input message (copied message by message when live)."""
+    from mcapfuse.convert import convert
+    from mcapfuse.fuse import FuseOptions, fuse
+
+    src, out = tmp_path / "in.mcap", tmp_path / "out.mcap"
+    convert(small_raw_drive, src)
+    topic = "/fusion/camera_color_left/overlay"
+    with LiveServer(port=free_port()) as live:
+        live.declare_protobuf(topic, CompressedImage)  # as fuse does, before its first frame
+        result: list[BaseException | None] = []
+
+        def producer() -> None:
+            try:
+                assert live.wait_for_client(0, TIMEOUT)
+                fuse(src, out, FuseOptions(workers=1), live=live)
+                result.append(None)
+            except BaseException as err:
+                result.append(err)
+
+        thread = threading.Thread(target=producer, daemon=True)
+        thread.start()
+        session = asyncio.run(_client(live.url, "foxglove.sdk.v1", want=4, topics={topic}))
+        thread.join(TIMEOUT)
+        assert result == [None]
+    images = [m for t, _, m in session.messages if t == topic]
+    assert len(images) == 4 and all(
+        m.format == "jpeg" and m.data[:2] == b"\xff\xd8" for m in images
+    )
+    with src.open("rb") as f:
+        want = Counter((c.topic, m.data) for _, c, m in make_reader(f).iter_messages())
+    with out.open("rb") as f:
+        got = Counter(
+            (c.topic, m.data)
+            for _, c, m in make_reader(f).iter_messages()
+            if not c.topic.startswith("/fusion/")
+        )
+    assert got == want
