@@ -1,6 +1,8 @@
-"""Our own protobuf message types (generated from schemas/mcapfuse/*.proto)."""
+"""Our own protobuf message types (generated from schemas/mcapfuse/*.proto), and time."""
 
 from __future__ import annotations
+
+from google.protobuf.timestamp_pb2 import Timestamp
 
 from ._generated.mcapfuse.AnomalyScore_pb2 import AnomalyScore
 from ._generated.mcapfuse.DegradationLabel_pb2 import DegradationCondition, DegradationLabel
@@ -12,7 +14,14 @@ __all__ = [
     "DegradationCondition",
     "DegradationLabel",
     "FusionMetrics",
+    "timestamp",
 ]
 
 # Where `mcapfuse degrade` writes a DegradationLabel for every degraded frame.
 GROUND_TRUTH_TOPIC = "/mcapfuse/ground_truth"
+
+
+def timestamp(time_ns: int) -> Timestamp:
+    """Return the protobuf Timestamp of integer nanoseconds, exactly (nanos in 0..1e9-1)."""
+    seconds, nanos = divmod(int(time_ns), 1_000_000_000)
+    return Timestamp(seconds=seconds, nanos=nanos)

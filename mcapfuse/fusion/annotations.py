@@ -16,7 +16,7 @@ from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 
 from ..geometry import Projection
-from ..recording.build import timestamp
+from ..messages import timestamp
 
 __all__ = ["points_annotation", "points_annotation_bytes"]
 

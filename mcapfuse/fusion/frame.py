@@ -15,7 +15,7 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from ..errors import RecordingError
 from ..geometry import project_points
 from ..imaging import decode_image
-from ..recording.build import timestamp
+from ..messages import timestamp
 from ..types import CameraModel, FloatArray, Image
 from .alignment import EDGE_SCALE, depth_discontinuities, edge_map, perturbation_scores
 from .annotations import points_annotation_bytes

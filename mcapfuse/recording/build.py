@@ -14,8 +14,8 @@ from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
-from google.protobuf.timestamp_pb2 import Timestamp
 
+from ..messages import timestamp
 from ..types import FloatArray, Transform
 
 __all__ = [
@@ -31,12 +31,6 @@ __all__ = [
 
 # x, y, z, intensity as float32, 16 bytes a point: the layout of KITTI's .bin files.
 XYZI_FIELDS = ("x", "y", "z", "intensity")
-
-
-def timestamp(time_ns: int) -> Timestamp:
-    """Return a protobuf Timestamp of integer nanoseconds, exactly."""
-    seconds, nanos = divmod(time_ns, 1_000_000_000)
-    return Timestamp(seconds=seconds, nanos=nanos)
 
 
 def point_cloud(
