@@ -12,15 +12,17 @@ ids, so a full-copy output needs neither to decompress nor to recompress the inp
 
 from __future__ import annotations
 
+import io
+import os
 import struct
 import zlib
 from collections import defaultdict
-from collections.abc import Iterable
-from typing import BinaryIO
+from collections.abc import Iterable, Iterator
+from typing import BinaryIO, NamedTuple
 
 import lz4.frame
 import zstandard
-from mcap.data_stream import RecordBuilder
+from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
@@ -40,12 +42,12 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
-from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 
 __all__ = ["ChunkedWriter"]
 
 MCAP0_MAGIC = b"\x89MCAP0\r\n"  # the file's first and last 8 bytes (MCAP spec)
+_COPY_BLOCK = 1 << 20  # bytes a read when the kernel cannot copy
 
 
 class ChunkedWriter:
@@ -176,32 +178,39 @@ class ChunkedWriter:
             self._count_times(stats.message_start_time, stats.message_end_time)
         s.message_count += stats.message_count
         chunk: ChunkIndex | None = None
-        for record in _data_records(source):
-            if isinstance(record, Chunk):
+        for opcode, start, length in _data_records(source):
+            if opcode == Opcode.CHUNK:
+                head = _chunk_head(source, start)
                 chunk = ChunkIndex(
-                    message_start_time=record.message_start_time,
-                    message_end_time=record.message_end_time,
-                    chunk_start_offset=self._stream.tell(),
-                    chunk_length=0,
+                    message_start_time=head.message_start_time,
+                    message_end_time=head.message_end_time,
+                    chunk_start_offset=self._tell(),
+                    chunk_length=length,
                     message_index_offsets={},
                     message_index_length=0,
-                    compression=record.compression,
-                    compressed_size=len(record.data),
-                    uncompressed_size=record.uncompressed_size,
+                    compression=head.compression,
+                    compressed_size=head.compressed_size,
+                    uncompressed_size=head.uncompressed_size,
                 )
-                chunk.chunk_length = self._emit(record)
+                self._copy(source, start, length)
                 self._chunk_indexes.append(chunk)
                 s.chunk_count += 1
-            elif isinstance(record, MessageIndex) and chunk is not None:
-                chunk.message_index_offsets[record.channel_id] = self._stream.tell()
-                chunk.message_index_length += self._emit(record)
-            elif isinstance(record, Attachment):
-                self._add_attachment(record)
-            elif isinstance(record, Metadata):
-                self._add_metadata(record)
+            elif opcode == Opcode.MESSAGE_INDEX and chunk is not None:
+                source.seek(start + 9)
+                (channel_id,) = struct.unpack("<H", source.read(2))
+                chunk.message_index_offsets[channel_id] = self._tell()
+                chunk.message_index_length += length
+                self._copy(source, start, length)
+            elif opcode in (Opcode.ATTACHMENT, Opcode.METADATA):
+                source.seek(start + 9)
+                body = ReadDataStream(io.BytesIO(source.read(length - 9)))
+                if opcode == Opcode.ATTACHMENT:
+                    self._add_attachment(Attachment.read(body))
+                else:
+                    self._add_metadata(Metadata.read(body))
             else:  # schemas, channels and any message outside a chunk: counted above
                 chunk = None
-                self._emit(record)
+                self._copy(source, start, length)
 
     # -- the end
 
@@ -248,6 +257,36 @@ class ChunkedWriter:
     @staticmethod
     def _next_id(taken: dict[int, object]) -> int:
         return max(taken, default=0) + 1
+
+    def _tell(self) -> int:
+        return int(self._stream.tell())
+
+    def _copy(self, source: BinaryIO, start: int, length: int) -> None:
+        """Append `length` bytes of `source` from `start`: in the kernel where it can
+        (os.copy_file_range, no copy through Python), else read and written in blocks."""
+        self._stream.flush()
+        try:
+            src, dst = source.fileno(), self._stream.fileno()
+        except (AttributeError, OSError, io.UnsupportedOperation):
+            src = dst = -1
+        done = 0
+        if src >= 0 and hasattr(os, "copy_file_range"):
+            try:
+                while done < length:
+                    n = os.copy_file_range(src, dst, length - done, start + done)
+                    if n == 0:
+                        raise EOFError(f"the source ends {length - done} bytes early")
+                    done += n
+            except OSError:  # e.g. a file system that cannot: copy the rest by hand
+                pass
+            self._stream.seek(0, os.SEEK_END)  # the buffer's position after the kernel's
+        source.seek(start + done)
+        while done < length:
+            block = source.read(min(_COPY_BLOCK, length - done))
+            if not block:
+                raise EOFError(f"the source ends {length - done} bytes early")
+            self._stream.write(block)
+            done += len(block)
 
     def _emit(self, record: McapRecord) -> int:
         """Write one record to the stream; return its length in bytes."""
@@ -337,11 +376,39 @@ class ChunkedWriter:
         self._chunk_times = None
 
 
-def _data_records(source: BinaryIO) -> Iterable[McapRecord]:
-    """Yield the records of an MCAP file's data section, chunks whole (not opened)."""
+def _data_records(source: BinaryIO) -> Iterator[tuple[int, int, int]]:
+    """Yield (opcode, start, length in bytes) of each record of an MCAP file's data
+    section after the header, up to its DataEnd; the records themselves are not read."""
     source.seek(0)
-    for record in StreamReader(source, emit_chunks=True).records:
-        if isinstance(record, DataEnd):
+    if source.read(len(MCAP0_MAGIC)) != MCAP0_MAGIC:
+        raise ValueError("not an MCAP file: no magic at its start")
+    start = len(MCAP0_MAGIC)
+    while True:
+        source.seek(start)
+        prefix = source.read(9)
+        if len(prefix) < 9:
+            raise EOFError("the data section ends before its DataEnd record")
+        opcode, body = struct.unpack("<BQ", prefix)
+        if opcode == Opcode.DATA_END:
             return
-        if not isinstance(record, Header):
-            yield record
+        if opcode != Opcode.HEADER:
+            yield opcode, start, 9 + body
+        start += 9 + body
+
+
+class _ChunkHead(NamedTuple):
+    message_start_time: int
+    message_end_time: int
+    uncompressed_size: int
+    compression: str
+    compressed_size: int
+
+
+def _chunk_head(source: BinaryIO, start: int) -> _ChunkHead:
+    """Return the fields a chunk index needs of the chunk record at `start` (its data
+    itself is not read)."""
+    source.seek(start + 9)
+    begin, end, size, _crc, name_length = struct.unpack("<QQQII", source.read(32))
+    compression = source.read(name_length).decode()
+    (data_length,) = struct.unpack("<Q", source.read(8))
+    return _ChunkHead(begin, end, size, compression, data_length)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import os
 from pathlib import Path
 
 import pytest
@@ -39,10 +40,13 @@ def chunks(path: Path) -> list[bytes]:
         return [r.data for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
 
 
+@pytest.mark.parametrize("kernel_copy", [True, False], ids=["copy_file_range", "read-write"])
 @pytest.mark.parametrize("compression", [CompressionType.ZSTD, CompressionType.LZ4])
 def test_copy_keeps_the_source_and_adds_new_channels(
-    tmp_path: Path, compression: CompressionType
+    tmp_path: Path, compression: CompressionType, kernel_copy: bool, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    if not kernel_copy:
+        monkeypatch.delattr(os, "copy_file_range", raising=False)
     src = source_file(tmp_path / "src.mcap", compression)
     out = tmp_path / "out.mcap"
     with src.open("rb") as f:
@@ -116,3 +120,24 @@ def test_own_files_read_back_with_indexes(tmp_path: Path, compression: str) -> N
     for index in summary.chunk_indexes:
         assert index.message_index_offsets
         assert index.compression == {"none": ""}.get(compression, compression)
+
+
+def test_copy_into_a_stream_without_a_file(tmp_path: Path) -> None:
+    """A writer on a BytesIO copies by reading and writing: the same file as on disk."""
+    src = source_file(tmp_path / "src.mcap", CompressionType.ZSTD)
+    with src.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    outputs = []
+    for stream in (io.BytesIO(), (tmp_path / "out.mcap").open("w+b")):
+        w = ChunkedWriter(stream, compression="zstd", chunk_size=1024)  # type: ignore[arg-type]
+        w.start(profile="", library="test")
+        with src.open("rb") as f:
+            w.copy_data_section(f, summary)
+        w.finish()
+        stream.flush()
+        stream.seek(0)
+        outputs.append(stream.read())
+        stream.close()
+    assert outputs[0] == outputs[1]
+    reader = make_reader(io.BytesIO(outputs[0]))
+    assert sum(1 for _ in reader.iter_messages()) == summary.statistics.message_count
