@@ -5,9 +5,10 @@ record): chunked messages with a message index per chunk and channel; a summary 
 schemas, channels, statistics, chunk, attachment and metadata indexes and summary
 offsets; a footer with the summary's CRC. What the library's Writer cannot do is take
 records it did not build: `copy_data_section` appends the chunks, message indexes and
-every other data record of an input file byte for byte, keeping its schema and channel
-ids, so a full-copy output needs neither to decompress nor to recompress the input
-(zstd at its default level compresses ~180 MB/s: as long as decoding the images).
+every other data record of an input file byte for byte (found by their record headers
+and copied by the kernel, os.copy_file_range, where it can), keeping its schema and
+channel ids, so a full-copy output needs neither to decompress nor to recompress the
+input (zstd at its default level compresses ~180 MB/s: as long as decoding the images).
 """
 
 from __future__ import annotations
