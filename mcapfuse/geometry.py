@@ -226,11 +226,14 @@ class Projection:
 
     `index` (M,) indexes the valid points of the input, `uv` (M, 2) float pixels,
     `depth_m` (M,) camera Z. A point is valid when Z > 0 and 0 <= u < W, 0 <= v < H.
+    `front`, when known, indexes the points with Z > 0 wherever they land (a superset
+    of `index`, ascending).
     """
 
     index: npt.NDArray[np.intp]
     uv: FloatArray
     depth_m: FloatArray
+    front: npt.NDArray[np.intp] | None = None
 
 
 def project_points(
@@ -281,4 +284,4 @@ def project_points(
             v = (P[1, 0] * cam[0] + P[1, 1] * cam[1] + P[1, 2] * cam[2] + P[1, 3]) / w
         inside = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
     uv_in = np.stack([u[inside], v[inside]], axis=1)
-    return Projection(index=front[inside], uv=uv_in, depth_m=cam[2][inside])
+    return Projection(index=front[inside], uv=uv_in, depth_m=cam[2][inside], front=front)

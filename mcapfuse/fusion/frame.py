@@ -13,7 +13,7 @@ import numpy.typing as npt
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
 from ..errors import RecordingError
-from ..geometry import project_points
+from ..geometry import Projection, project_points
 from ..imaging import decode_image
 from ..messages import timestamp
 from ..types import CameraModel, FloatArray, Image
@@ -165,24 +165,25 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         lidar=lidar_quality(task.xyz, task.intensity),
         quality=image_quality(image),
         sync_offset_ms=task.sync_offset_ms,
-        alignment=_alignment(image, task, model),
+        alignment=_alignment(image, task, model, proj),
     )
 
 
-def _alignment(image: npt.NDArray[np.uint8], task: FrameTask, model: CameraModel) -> FloatArray:
+def _alignment(
+    image: npt.NDArray[np.uint8], task: FrameTask, model: CameraModel, proj: Projection
+) -> FloatArray:
     """Score the recorded extrinsic and small rotations of it (Levinson and Thrun 2013).
 
     Depth edges are looked for only among the points in front of the camera (camera
-    z > 0): no rotation of a few degrees brings the others into view, and the scan-line
-    neighbours of those it can bring in are in front too (the half-space reaches 90
-    degrees from the optical axis), so their weights are those of the whole scan.
+    z > 0, `proj.front`): no rotation of a few degrees brings the others into view, and
+    the scan-line neighbours of those it can bring in are in front too (the half-space
+    reaches 90 degrees from the optical axis), so their weights are those of the whole
+    scan.
     """
-    T = task.T_cam_lidar
-    x, y, z = task.xyz[:, 0], task.xyz[:, 1], task.xyz[:, 2]
-    with np.errstate(invalid="ignore", over="ignore"):
-        front = task.xyz[T[2, 0] * x + T[2, 1] * y + T[2, 2] * z + T[2, 3] > 0]
+    assert proj.front is not None  # project_points always sets it
+    front = task.xyz[proj.front]
     weights = depth_discontinuities(front)
     edges = weights > 0
     return perturbation_scores(
-        edge_map(image, scale=EDGE_SCALE), front[edges], weights[edges], T, model
+        edge_map(image, scale=EDGE_SCALE), front[edges], weights[edges], task.T_cam_lidar, model
     )
