@@ -15,8 +15,10 @@ which gives the same trees, so a model file is data only: nothing in it is execu
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +36,7 @@ __all__ = [
     "Scores",
     "feature_table",
     "fit_model",
+    "import_in_background",
     "load_model",
     "save_model",
 ]
@@ -137,6 +140,21 @@ class Scores:
 
 def _fmt(v: float) -> str:
     return f"{v:.0f}" if abs(v) >= 1000 else f"{v:.4g}"
+
+
+def import_in_background() -> threading.Thread:
+    """Start importing scikit-learn's Isolation Forest in a thread; return the thread.
+
+    The import takes about a second (scikit-learn, SciPy), which a pass that scores its
+    frames at the end can spend on it while it reads and fuses; the import lock makes
+    the model's own import wait for this one, not repeat it.
+    """
+    thread = threading.Thread(
+        target=importlib.import_module, args=("sklearn.ensemble",), name="import-sklearn"
+    )
+    thread.daemon = True
+    thread.start()
+    return thread
 
 
 @dataclass(frozen=True, eq=False)

@@ -40,6 +40,7 @@ from .anomaly import (
     check_features,
     feature_table,
     fit_model,
+    import_in_background,
     load_model,
 )
 from .console import progress, warn
@@ -55,6 +56,7 @@ from .recording.discover import Discovery, discover
 from .recording.read import messages_in_order, open_binary, prefetch, resolve_input
 from .recording.writer import Compression, McapOutput, check_output
 from .report import CameraFrames, message_fields, summarise
+from .transfer import PayloadSlots, SharedPayload, take
 from .types import CameraModel, Image, PointCloud
 
 if TYPE_CHECKING:
@@ -186,6 +188,19 @@ def _fuse_or_skip(task: FrameTask) -> FrameResult | str:
             release_free_memory()
 
 
+def _fuse_shared(
+    task: FrameTask, payload: SharedPayload, fields: tuple[str, ...]
+) -> FrameResult | str:
+    """In a worker: fill in a task's image bytes and scan from shared memory, and fuse."""
+    data, cloud = take(payload)
+    intensity = cloud[:, fields.index("intensity")] if "intensity" in fields else None
+    image = replace(task.image, data=data)
+    return _fuse_or_skip(replace(task, image=image, xyz=cloud[:, :3], intensity=intensity))
+
+
+_NO_POINTS = np.zeros((0, 3), np.float32)
+
+
 @dataclass
 class _PendingImage:
     key: tuple[int, int]
@@ -248,8 +263,9 @@ class _Fuser:
         self.tree = TransformTree()
         self.scans: deque[PointCloud] = deque(maxlen=4)
         self.pending: deque[_PendingImage] = deque()
+        # Frames submitted, in order: the image, its job, its shared-memory slot if any.
         self.inflight: deque[
-            tuple[_PendingImage, float, Future[FrameResult | str] | FrameResult | str]
+            tuple[_PendingImage, Future[FrameResult | str] | FrameResult | str, int | None]
         ] = deque()
         self.heap: list[_Out] = []
         self.seq = 0
@@ -275,6 +291,7 @@ class _Fuser:
         self.bad_messages: dict[str, int] = {}
         self.bad_reasons: dict[str, str] = {}
         self.pool: ProcessPoolExecutor | None = None
+        self.slots = PayloadSlots()
         workers = options.workers or default_workers()
         self.window = 2 * workers
         if workers > 1:
@@ -285,6 +302,7 @@ class _Fuser:
     def close(self) -> None:
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=True)
+        self.slots.close()
 
     def _next_key(self, time_ns: int) -> tuple[int, int]:
         self.seq += 1
@@ -410,10 +428,16 @@ class _Fuser:
             options=self.options.render,
         )
         job: Future[FrameResult | str] | FrameResult | str
-        job = (
-            self.pool.submit(_fuse_or_skip, task) if self.pool is not None else _fuse_or_skip(task)
-        )
-        self.inflight.append((p, offset_ms, job))
+        slot = None
+        if self.pool is None:
+            job = _fuse_or_skip(task)
+        elif (shared := self.slots.put(p.image.data, scan.data)) is not None:
+            slot, payload = shared
+            bare = replace(task, image=replace(p.image, data=b""), xyz=_NO_POINTS, intensity=None)
+            job = self.pool.submit(_fuse_shared, bare, payload, scan.fields)
+        else:  # no shared memory to spare: through the pool's pipe
+            job = self.pool.submit(_fuse_or_skip, task)
+        self.inflight.append((p, job, slot))
         while len(self.inflight) > self.window:
             self._collect(block=True, one=True)
 
@@ -427,7 +451,7 @@ class _Fuser:
 
     def _collect(self, *, block: bool, one: bool = False) -> None:
         while self.inflight:
-            p, _, job = self.inflight[0]
+            p, job, slot = self.inflight[0]
             if isinstance(job, Future):
                 if not block and not job.done():
                     return
@@ -435,6 +459,8 @@ class _Fuser:
             else:
                 result = job
             self.inflight.popleft()
+            if slot is not None:
+                self.slots.release(slot)
             if isinstance(result, str):
                 self._skip(p.camera, p.frame_index, result)
             else:
@@ -658,6 +684,7 @@ def fuse(
                     for key, topic in output_topics(cam.name).items():
                         live.declare_protobuf(topic, OUTPUT_TYPES[key])
                 live.declare_protobuf(EVENTS_TOPIC, Log)
+            import_in_background()  # for the anomaly scores at the end
             fuser = _Fuser(disc, options, sink, copy_messages=copy_messages)
             try:
                 stream = _decode_in_order(f, input_path, needed, fuser.decoded_topics())

@@ -241,6 +241,21 @@ def test_workers_give_identical_bytes(converted: Path, tmp_path: Path) -> None:
     assert a.read_bytes() == b.read_bytes()
 
 
+def test_workers_without_shared_memory_give_identical_bytes(
+    converted: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With no room in /dev/shm, frames go to the workers through the pipe: same bytes."""
+    from mcapfuse import transfer
+
+    made: list[int] = []
+    monkeypatch.setattr(transfer, "_create", lambda size: made.append(size))  # always None
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    fuse(converted, a, FuseOptions(workers=1))
+    fuse(converted, b, FuseOptions(workers=2))
+    assert made, "the pass never asked for shared memory"
+    assert a.read_bytes() == b.read_bytes()
+
+
 def test_input_never_changed_and_list(
     converted: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -1,0 +1,145 @@
+"""Frame payloads handed to the worker processes through shared memory.
+
+Each fused frame sends a worker its image (~0.7 MB of PNG for KITTI) and its scan
+(~1.9 MB). Pickled through the process pool's pipe, they cost the main process ~3 ms
+of CPU a frame and the worker about as much again; written into shared memory, a
+memcpy on each side. The pass keeps a slot (a shared-memory segment) per frame in
+flight, reuses it once that frame's result is back, and replaces it with a larger one
+when a frame does not fit. The worker copies the payload out before fusing, so it
+never holds a view of a segment the main process may reuse or remove.
+
+Where shared memory is missing or short (a container's small /dev/shm, where a write
+past its end would kill the process with SIGBUS), `PayloadSlots.put` returns None and
+the frame goes through the pipe as before.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections import OrderedDict
+from dataclasses import dataclass
+from multiprocessing.shared_memory import SharedMemory
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["PayloadSlots", "SharedPayload", "take"]
+
+#: The smallest segment made, and the headroom a new one gets over the frame that needed it.
+MIN_SEGMENT = 2**20
+GROWTH = 1.25
+#: Segments a worker keeps mapped (one per slot in use; old ones are unmapped first).
+WORKER_MAPPINGS = 32
+_ALIGN = 64  # the scan starts on a cache line
+_SHM_DIR = "/dev/shm"
+
+
+@dataclass(frozen=True)
+class SharedPayload:
+    """Where a frame's image bytes and scan are: a segment, the image's length first,
+    then the (N, k) float32 scan at the next multiple of 64 bytes."""
+
+    segment: str
+    image_bytes: int
+    cloud_shape: tuple[int, int]
+
+    @property
+    def cloud_offset(self) -> int:
+        return _cloud_offset(self.image_bytes)
+
+
+def _cloud_offset(image_bytes: int) -> int:
+    return -(-image_bytes // _ALIGN) * _ALIGN
+
+
+class PayloadSlots:
+    """The main process's shared-memory slots, one per frame in flight."""
+
+    def __init__(self) -> None:
+        self._segments: list[SharedMemory] = []
+        self._free: list[int] = []
+
+    def put(self, image: bytes, cloud: npt.NDArray[np.float32]) -> tuple[int, SharedPayload] | None:
+        """Copy a frame's payload into a free slot; return the slot and where it lies, or
+        None when no shared memory can hold it (send the frame by pipe then)."""
+        cloud = np.ascontiguousarray(cloud, dtype=np.float32)
+        if cloud.ndim != 2:
+            return None
+        shape = (int(cloud.shape[0]), int(cloud.shape[1]))
+        offset = _cloud_offset(len(image))
+        need = offset + cloud.nbytes
+        slot = self._free.pop() if self._free else len(self._segments)
+        segment = self._segments[slot] if slot < len(self._segments) else None
+        if segment is None or segment.size < need:
+            fresh = _create(max(MIN_SEGMENT, int(need * GROWTH)))
+            if fresh is None:
+                if segment is not None:
+                    self._free.append(slot)
+                return None
+            if segment is not None:
+                _remove(segment)
+                self._segments[slot] = fresh
+            else:
+                self._segments.append(fresh)
+            segment = fresh
+        buf = _buffer(segment)
+        buf[: len(image)] = image
+        view = np.ndarray(shape, np.float32, buffer=buf, offset=offset)
+        view[...] = cloud
+        del view, buf  # no export left, so the segment can be closed
+        return slot, SharedPayload(segment.name, len(image), shape)
+
+    def release(self, slot: int) -> None:
+        """Make a slot reusable (its frame's result is back)."""
+        self._free.append(slot)
+
+    def close(self) -> None:
+        """Remove every segment (after the workers are done)."""
+        for segment in self._segments:
+            _remove(segment)
+        self._segments.clear()
+        self._free.clear()
+
+
+def _create(size: int) -> SharedMemory | None:
+    try:
+        stat = os.statvfs(_SHM_DIR)
+    except OSError:
+        stat = None  # no /dev/shm (macOS): shm_open reports its own limits
+    if stat is not None and stat.f_bavail * stat.f_frsize < 2 * size:
+        return None
+    try:
+        return SharedMemory(create=True, size=size)
+    except OSError:
+        return None
+
+
+def _buffer(segment: SharedMemory) -> memoryview:
+    buf = segment.buf
+    assert buf is not None  # None only once closed
+    return buf
+
+
+def _remove(segment: SharedMemory) -> None:
+    segment.close()
+    with contextlib.suppress(FileNotFoundError):  # removed by someone else already
+        segment.unlink()
+
+
+_mapped: OrderedDict[str, SharedMemory] = OrderedDict()  # in a worker: segment name -> map
+
+
+def take(payload: SharedPayload) -> tuple[bytes, npt.NDArray[np.float32]]:
+    """In a worker: return copies of a frame's image bytes and (N, k) scan."""
+    segment = _mapped.pop(payload.segment, None) or SharedMemory(name=payload.segment)
+    _mapped[payload.segment] = segment  # most recent last
+    while len(_mapped) > WORKER_MAPPINGS:
+        _mapped.popitem(last=False)[1].close()
+    buf = _buffer(segment)
+    image = bytes(buf[: payload.image_bytes])
+    cloud = np.ndarray(
+        payload.cloud_shape, np.float32, buffer=buf, offset=payload.cloud_offset
+    ).copy()
+    del buf
+    return image, cloud

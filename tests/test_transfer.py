@@ -1,0 +1,82 @@
+"""Frame payloads through shared memory: what goes in comes out, slots reused and grown."""
+
+from __future__ import annotations
+
+from multiprocessing.shared_memory import SharedMemory
+
+import numpy as np
+import pytest
+
+from mcapfuse import transfer
+from mcapfuse.transfer import PayloadSlots, take
+
+
+def cloud(n: int, k: int = 4, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).normal(size=(n, k)).astype(np.float32)
+
+
+def test_payload_round_trip() -> None:
+    slots = PayloadSlots()
+    try:
+        points = cloud(1001)
+        image = bytes(range(256)) * 3 + b"\x01"  # 769 bytes: the scan's offset is aligned
+        put = slots.put(image, points)
+        assert put is not None
+        _, payload = put
+        assert payload.cloud_offset % 64 == 0 and payload.cloud_offset >= len(image)
+        data, got = take(payload)
+        assert data == image
+        np.testing.assert_array_equal(got, points)
+        got[0, 0] = 99.0  # a copy: the segment is untouched
+        np.testing.assert_array_equal(take(payload)[1], points)
+    finally:
+        slots.close()
+
+
+def test_a_non_contiguous_scan_is_copied_in_order() -> None:
+    slots = PayloadSlots()
+    try:
+        wide = cloud(500, 6)
+        put = slots.put(b"png", wide[:, ::2])
+        assert put is not None
+        np.testing.assert_array_equal(take(put[1])[1], wide[:, ::2])
+    finally:
+        slots.close()
+
+
+def test_slots_are_reused_and_grown() -> None:
+    slots = PayloadSlots()
+    try:
+        first = slots.put(b"a", cloud(10))
+        second = slots.put(b"b", cloud(10))
+        assert first is not None and second is not None
+        assert first[0] != second[0]  # both in flight: two slots
+        slots.release(first[0])
+        again = slots.put(b"c", cloud(10))
+        assert again is not None
+        assert again[0] == first[0] and again[1].segment == first[1].segment
+        slots.release(again[0])
+        big = cloud(transfer.MIN_SEGMENT // 8)  # 2 MiB of float32 (N, 4): past the 1 MiB slot
+        grown = slots.put(b"d", big)
+        assert grown is not None and grown[0] == first[0]
+        assert grown[1].segment != first[1].segment
+        with pytest.raises(FileNotFoundError):  # the small segment is gone
+            SharedMemory(name=first[1].segment)
+        np.testing.assert_array_equal(take(grown[1])[1], big)
+    finally:
+        slots.close()
+    for put in (second, grown):
+        with pytest.raises(FileNotFoundError):
+            SharedMemory(name=put[1].segment)
+
+
+def test_no_room_means_the_pipe(monkeypatch: pytest.MonkeyPatch) -> None:
+    class Full:
+        f_bavail, f_frsize = 10, 4096  # 40 KiB free
+
+    monkeypatch.setattr("os.statvfs", lambda path: Full())
+    slots = PayloadSlots()
+    try:
+        assert slots.put(b"png", cloud(100)) is None
+    finally:
+        slots.close()
