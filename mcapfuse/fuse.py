@@ -56,7 +56,7 @@ from .recording.discover import Discovery, discover
 from .recording.read import messages_in_order, open_binary, prefetch, resolve_input
 from .recording.writer import Compression, McapOutput, check_output
 from .report import CameraFrames, message_fields, summarise
-from .transfer import PayloadSlots, SharedPayload, take
+from .transfer import PayloadSlots, SharedPayload, give_back, take
 from .types import CameraModel, Image, PointCloud
 
 if TYPE_CHECKING:
@@ -188,14 +188,30 @@ def _fuse_or_skip(task: FrameTask) -> FrameResult | str:
             release_free_memory()
 
 
+@dataclass(frozen=True)
+class _SharedResult:
+    """A FrameResult whose serialised messages (of these lengths) are in its slot."""
+
+    result: FrameResult
+    lengths: tuple[int, ...]
+
+
 def _fuse_shared(
     task: FrameTask, payload: SharedPayload, fields: tuple[str, ...]
-) -> FrameResult | str:
-    """In a worker: fill in a task's image bytes and scan from shared memory, and fuse."""
+) -> FrameResult | _SharedResult | str:
+    """In a worker: fill in a task's image bytes and scan from shared memory, fuse, and
+    put the serialised messages back there when they fit."""
     data, cloud = take(payload)
     intensity = cloud[:, fields.index("intensity")] if "intensity" in fields else None
     image = replace(task.image, data=data)
-    return _fuse_or_skip(replace(task, image=image, xyz=cloud[:, :3], intensity=intensity))
+    result = _fuse_or_skip(replace(task, image=image, xyz=cloud[:, :3], intensity=intensity))
+    if isinstance(result, str):
+        return result
+    lengths = give_back(payload, [result.overlay, result.depth, result.panel, result.points])
+    if lengths is None:
+        return result
+    bare = replace(result, overlay=b"", depth=b"", panel=b"", points=b"")
+    return _SharedResult(bare, lengths)
 
 
 _NO_POINTS = np.zeros((0, 3), np.float32)
@@ -264,9 +280,9 @@ class _Fuser:
         self.scans: deque[PointCloud] = deque(maxlen=4)
         self.pending: deque[_PendingImage] = deque()
         # Frames submitted, in order: the image, its job, its shared-memory slot if any.
-        self.inflight: deque[
-            tuple[_PendingImage, Future[FrameResult | str] | FrameResult | str, int | None]
-        ] = deque()
+        self.inflight: deque[tuple[_PendingImage, Future[Any] | FrameResult | str, int | None]] = (
+            deque()
+        )
         self.heap: list[_Out] = []
         self.seq = 0
         self.image_topics = {c.image_topic: c for c in disc.cameras}
@@ -427,7 +443,7 @@ class _Fuser:
             sync_offset_ms=offset_ms,
             options=self.options.render,
         )
-        job: Future[FrameResult | str] | FrameResult | str
+        job: Future[Any] | FrameResult | str  # Future of what _fuse_shared or _fuse_or_skip return
         slot = None
         if self.pool is None:
             job = _fuse_or_skip(task)
@@ -459,6 +475,12 @@ class _Fuser:
             else:
                 result = job
             self.inflight.popleft()
+            if isinstance(result, _SharedResult):
+                assert slot is not None
+                overlay, depth, panel, points = self.slots.take_back(slot, result.lengths)
+                result = replace(
+                    result.result, overlay=overlay, depth=depth, panel=panel, points=points
+                )
             if slot is not None:
                 self.slots.release(slot)
             if isinstance(result, str):

@@ -6,7 +6,9 @@ of CPU a frame and the worker about as much again; written into shared memory, a
 memcpy on each side. The pass keeps a slot (a shared-memory segment) per frame in
 flight, reuses it once that frame's result is back, and replaces it with a larger one
 when a frame does not fit. The worker copies the payload out before fusing, so it
-never holds a view of a segment the main process may reuse or remove.
+never holds a view of a segment the main process may reuse or remove, and writes the
+frame's serialised messages (~1.6 MB) back into the same slot (`give_back`), which the
+main process reads them from (`PayloadSlots.take_back`) before it frees the slot.
 
 Where shared memory is missing or short (a container's small /dev/shm, where a write
 past its end would kill the process with SIGBUS), `PayloadSlots.put` returns None and
@@ -18,13 +20,14 @@ from __future__ import annotations
 import contextlib
 import os
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
 from multiprocessing.shared_memory import SharedMemory
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["PayloadSlots", "SharedPayload", "take"]
+__all__ = ["PayloadSlots", "SharedPayload", "give_back", "take"]
 
 #: The smallest segment made, and the headroom a new one gets over the frame that needed it.
 MIN_SEGMENT = 2**20
@@ -90,6 +93,16 @@ class PayloadSlots:
         del view, buf  # no export left, so the segment can be closed
         return slot, SharedPayload(segment.name, len(image), shape)
 
+    def take_back(self, slot: int, lengths: Sequence[int]) -> list[bytes]:
+        """Return the byte strings of `lengths` a worker wrote into a slot (`give_back`)."""
+        buf = _buffer(self._segments[slot])
+        parts, start = [], 0
+        for n in lengths:
+            parts.append(bytes(buf[start : start + n]))
+            start += n
+        del buf
+        return parts
+
     def release(self, slot: int) -> None:
         """Make a slot reusable (its frame's result is back)."""
         self._free.append(slot)
@@ -143,3 +156,19 @@ def take(payload: SharedPayload) -> tuple[bytes, npt.NDArray[np.float32]]:
     ).copy()
     del buf
     return image, cloud
+
+
+def give_back(payload: SharedPayload, parts: Sequence[bytes]) -> tuple[int, ...] | None:
+    """In a worker, after `take`: write byte strings one after another into the frame's
+    slot; return their lengths, or None when they do not fit (send them by pipe then)."""
+    segment = _mapped.get(payload.segment)
+    lengths = tuple(len(p) for p in parts)
+    if segment is None or sum(lengths) > segment.size:
+        return None
+    buf = _buffer(segment)
+    start = 0
+    for part in parts:
+        buf[start : start + len(part)] = part
+        start += len(part)
+    del buf
+    return lengths

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mcapfuse import transfer
-from mcapfuse.transfer import PayloadSlots, take
+from mcapfuse.transfer import PayloadSlots, give_back, take
 
 
 def cloud(n: int, k: int = 4, seed: int = 0) -> np.ndarray:
@@ -78,5 +78,22 @@ def test_no_room_means_the_pipe(monkeypatch: pytest.MonkeyPatch) -> None:
     slots = PayloadSlots()
     try:
         assert slots.put(b"png", cloud(100)) is None
+    finally:
+        slots.close()
+
+
+def test_results_come_back_through_the_slot() -> None:
+    slots = PayloadSlots()
+    try:
+        put = slots.put(b"png bytes", cloud(1000))
+        assert put is not None
+        slot, payload = put
+        take(payload)  # the worker maps the segment and copies the frame out
+        parts = [b"jpeg one", b"", b"jpeg three" * 1000, bytes(range(256))]
+        lengths = give_back(payload, parts)
+        assert lengths == tuple(len(p) for p in parts)
+        assert slots.take_back(slot, lengths) == parts
+        too_big = [b"x" * (transfer.MIN_SEGMENT + 1)]
+        assert give_back(payload, too_big) is None  # the pipe then
     finally:
         slots.close()
