@@ -146,8 +146,8 @@ def import_in_background() -> threading.Thread:
     """Start importing scikit-learn's Isolation Forest in a thread; return the thread.
 
     The import takes about a second (scikit-learn, SciPy), which a pass that scores its
-    frames at the end can spend on it while it reads and fuses; the import lock makes
-    the model's own import wait for this one, not repeat it.
+    frames at the end can spend on it while its workers fuse; the import lock makes the
+    model's own import wait for this one, not repeat it.
     """
     thread = threading.Thread(
         target=importlib.import_module, args=("sklearn.ensemble",), name="import-sklearn"

@@ -706,8 +706,12 @@ def fuse(
                     for key, topic in output_topics(cam.name).items():
                         live.declare_protobuf(topic, OUTPUT_TYPES[key])
                 live.declare_protobuf(EVENTS_TOPIC, Log)
-            import_in_background()  # for the anomaly scores at the end
             fuser = _Fuser(disc, options, sink, copy_messages=copy_messages)
+            if fuser.pool is not None:
+                # The main process mostly waits for the workers: it has time for the
+                # anomaly model's import now (with no pool, the import would slow the
+                # fusion in this process by as much as it saves).
+                import_in_background()
             try:
                 stream = _decode_in_order(f, input_path, needed, fuser.decoded_topics())
                 for schema, channel, message, decoded in progress(

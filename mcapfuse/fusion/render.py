@@ -40,14 +40,15 @@ PANEL_LABELS = ("camera", "LiDAR depth", "fusion")
 class Footprint:
     """The pixels the points of a projection cover, after near-over-far occlusion.
 
-    `pixels` (K,) flat indices (row * width + column) into an image of `shape` (H, W),
-    ascending; `point` (K,) the index into the projection of the point drawn there;
-    `mask` (H, W) uint8, 1 at the covered pixels and 0 elsewhere.
+    `order` (K,) indexes the projection's points inside the image, near to far (their
+    ranks 0..K-1); `rank` (H, W) int32 is, at each pixel of an image of `shape`, the
+    rank of the point drawn there, and K where none is; `mask` (H, W) uint8 is 1 at the
+    covered pixels and 0 elsewhere.
     """
 
     shape: tuple[int, int]
-    pixels: npt.NDArray[np.intp]
-    point: npt.NDArray[np.intp]
+    order: npt.NDArray[np.intp]
+    rank: npt.NDArray[np.int32]
     mask: npt.NDArray[np.uint8]
 
 
@@ -96,16 +97,8 @@ def point_footprint(shape: Sequence[int], proj: Projection, *, radius: int = 2) 
     centre = row[order].astype(np.intp) * width + col[order].astype(np.intp)
     ranks = np.full(height * width, n, dtype=dtype)
     np.minimum.at(ranks, centre, np.arange(n, dtype=dtype))
-    best = cv2.erode(ranks.reshape(height, width), kernel).reshape(-1)
-    pixels = np.flatnonzero(best < n)
-    mask = np.zeros(height * width, np.uint8)
-    mask[pixels] = 1
-    return Footprint(
-        shape=(height, width),
-        pixels=pixels,
-        point=order[best[pixels].astype(np.intp)],
-        mask=mask.reshape(height, width),
-    )
+    rank = cv2.erode(ranks.reshape(height, width), kernel).astype(np.int32)
+    return Footprint(shape=(height, width), order=order, rank=rank, mask=(rank < n).view(np.uint8))
 
 
 def _as_bgr(image: npt.NDArray[np.uint8]) -> ImageArray:
@@ -140,12 +133,14 @@ def _canvas(shape: tuple[int, int], out: ImageArray | None) -> ImageArray:
 def _paint(fp: Footprint, colours: npt.NDArray[np.uint8], out: ImageArray | None) -> ImageArray:
     """Return a black (H, W, 3) image with each covered pixel in its point's colour."""
     out = _canvas(fp.shape, out)
-    out.fill(0)
-    # Viewing each 3-byte pixel as one element makes the scatter 1-D, about 2x faster
-    # than assigning (K, 3) rows.
-    pixel = np.dtype((np.void, 3))
-    src = np.ascontiguousarray(colours, dtype=np.uint8).view(pixel).reshape(-1)
-    out.reshape(-1, 3).view(pixel).reshape(-1)[fp.pixels] = src[fp.point]
+    # Every pixel looks its colour up by rank (black past the last) as one 4-byte word,
+    # and OpenCV drops the fourth byte: 1.7x faster than a black fill and a scatter of
+    # the covered pixels, 3-byte elements or not.
+    n = fp.order.size
+    by_rank = np.zeros((n + 1, 4), np.uint8)
+    by_rank[:n, :3] = colours[fp.order]
+    words = np.take(by_rank.view(np.uint32).reshape(-1), fp.rank)
+    cv2.cvtColor(words.view(np.uint8).reshape(*fp.shape, 4), cv2.COLOR_BGRA2BGR, dst=out)
     return out
 
 
