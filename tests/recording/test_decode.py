@@ -199,6 +199,17 @@ LAYOUTS = {
         16,
         ("x", "y", "z", "intensity"),
     ),
+    # float32 fields on word boundaries, padded or out of order: one copy of columns
+    "xyz_pad_intensity_f32_stride32": Layout(
+        (("x", 0, "f4"), ("y", 4, "f4"), ("z", 8, "f4"), ("intensity", 16, "f4")),
+        32,
+        ("x", "y", "z", "intensity"),
+    ),
+    "intensity_first_f32_stride16": Layout(
+        (("intensity", 0, "f4"), ("x", 4, "f4"), ("y", 8, "f4"), ("z", 12, "f4")),
+        16,
+        ("x", "y", "z", "intensity"),
+    ),
     "padded_stride32_u16_intensity": Layout(
         (
             ("x", 0, "f4"),
