@@ -1,9 +1,9 @@
 """Frame payloads handed to the worker processes through shared memory.
 
 Each fused frame sends a worker its image (~0.7 MB of PNG for KITTI) and its scan
-(~1.9 MB). Pickled through the process pool's pipe, they cost the main process ~3 ms
-of CPU a frame and the worker about as much again; written into shared memory, a
-memcpy on each side. The pass keeps a slot (a shared-memory segment) per frame in
+(~1.9 MB), and gets back ~1.6 MB of serialised messages. Pickled through the process
+pool's pipes, both ways cost the main process ~5 ms of CPU a frame (KITTI, two
+workers); through shared memory, a memcpy on each side. The pass keeps a slot (a shared-memory segment) per frame in
 flight, reuses it once that frame's result is back, and replaces it with a larger one
 when a frame does not fit. The worker copies the payload out before fusing, so it
 never holds a view of a segment the main process may reuse or remove, and writes the
@@ -32,8 +32,9 @@ __all__ = ["PayloadSlots", "SharedPayload", "give_back", "take"]
 #: The smallest segment made, and the headroom a new one gets over the frame that needed it.
 MIN_SEGMENT = 2**20
 GROWTH = 1.25
-#: Segments a worker keeps mapped (one per slot in use; old ones are unmapped first).
-WORKER_MAPPINGS = 32
+#: Segments a worker keeps mapped, the least recently used unmapped first: more than the
+#: slots of a pool of 63 workers (2 per worker and one), so only replaced ones go.
+WORKER_MAPPINGS = 128
 _ALIGN = 64  # the scan starts on a cache line
 _SHM_DIR = "/dev/shm"
 
