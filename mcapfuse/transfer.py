@@ -3,12 +3,13 @@
 Each fused frame sends a worker its image (~0.7 MB of PNG for KITTI) and its scan
 (~1.9 MB), and gets back ~1.6 MB of serialised messages. Pickled through the process
 pool's pipes, both ways cost the main process ~5 ms of CPU a frame (KITTI, two
-workers); through shared memory, a memcpy on each side. The pass keeps a slot (a shared-memory segment) per frame in
-flight, reuses it once that frame's result is back, and replaces it with a larger one
-when a frame does not fit. The worker copies the payload out before fusing, so it
-never holds a view of a segment the main process may reuse or remove, and writes the
-frame's serialised messages (~1.6 MB) back into the same slot (`give_back`), which the
-main process reads them from (`PayloadSlots.take_back`) before it frees the slot.
+workers); through shared memory, a memcpy on each side. The pass keeps a slot (a
+shared-memory segment) per frame in flight, reuses it once that frame's result is
+back, and replaces it with a larger one when a frame does not fit. The worker copies
+the payload out before fusing, so it never holds a view of a segment the main process
+may reuse or remove, and writes the frame's serialised messages back into the same
+slot (`give_back`), which the main process reads them from (`PayloadSlots.take_back`)
+before it frees the slot.
 
 Where shared memory is missing or short (a container's small /dev/shm, where a write
 past its end would kill the process with SIGBUS), `PayloadSlots.put` returns None and

@@ -41,14 +41,14 @@ class Footprint:
     """The pixels the points of a projection cover, after near-over-far occlusion.
 
     `order` (K,) indexes the projection's points inside the image, near to far (their
-    ranks 0..K-1); `rank` (H, W) int32 is, at each pixel of an image of `shape`, the
-    rank of the point drawn there, and K where none is; `mask` (H, W) uint8 is 1 at the
-    covered pixels and 0 elsewhere.
+    ranks 0..K-1); `rank` (H, W) is, at each pixel of an image of `shape`, the rank of
+    the point drawn there, and K where none is (uint16 when K < 65536, else int32);
+    `mask` (H, W) uint8 is 1 at the covered pixels and 0 elsewhere.
     """
 
     shape: tuple[int, int]
     order: npt.NDArray[np.intp]
-    rank: npt.NDArray[np.int32]
+    rank: npt.NDArray[np.uint16] | npt.NDArray[np.int32]
     mask: npt.NDArray[np.uint8]
 
 
@@ -90,14 +90,17 @@ def point_footprint(shape: Sequence[int], proj: Projection, *, radius: int = 2) 
     # lowest rank landing on it (a z-buffer on ranks, whose outcome numpy guarantees,
     # unlike repeated fancy assignment); a pixel of the image then shows the lowest rank
     # within a disc around it, which is an erosion by the disc (its border never wins).
-    # Ranks are exact in float32 below 2^24 points, and in float64 beyond.
+    # Ranks, and n for none, are exact in uint16 up to 65535 points (which OpenCV erodes
+    # 3x faster than float32), in float32 below 2^24 points and in float64 beyond.
     order = inside[_stable_argsort(depth[inside])]
     n = order.size
-    dtype = np.float32 if n < 2**24 else np.float64
+    dtype = np.uint16 if n < 2**16 else np.float32 if n < 2**24 else np.float64
     centre = row[order].astype(np.intp) * width + col[order].astype(np.intp)
     ranks = np.full(height * width, n, dtype=dtype)
     np.minimum.at(ranks, centre, np.arange(n, dtype=dtype))
-    rank = cv2.erode(ranks.reshape(height, width), kernel).astype(np.int32)
+    rank = cv2.erode(ranks.reshape(height, width), kernel)
+    if rank.dtype != np.uint16:
+        rank = rank.astype(np.int32)
     return Footprint(shape=(height, width), order=order, rank=rank, mask=(rank < n).view(np.uint8))
 
 

@@ -157,6 +157,32 @@ def test_many_points_match_a_painters_loop() -> None:
     )
 
 
+@pytest.mark.parametrize("n", [65535, 65536, 70000])  # the last that fits 16 bits, and more
+def test_many_more_points_than_16_bits_match_a_z_buffer(n: int) -> None:
+    """Past 65535 points (ranks no longer 16-bit), drawing equals a z-buffer by sorting:
+    each pixel shows the nearest point whose disc covers it (ties: the earlier one)."""
+    h, w, radius = 300, 400, 2
+    rng = np.random.default_rng(n)
+    uv = np.column_stack([rng.uniform(0, w, n), rng.uniform(0, h, n)])
+    depth = rng.uniform(1.0, 80.0, n).round(1)  # many equal depths
+    colours = rng.integers(0, 256, (n, 3), dtype=np.uint8)
+    proj = make_projection([tuple(p) for p in uv.tolist()], depth.tolist())
+    d = np.arange(-radius, radius + 1)
+    dr, dc = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
+    keep = dr**2 + dc**2 <= radius**2
+    rows = np.floor(uv[:, 1]).astype(int)[:, None] + dr[keep]
+    cols = np.floor(uv[:, 0]).astype(int)[:, None] + dc[keep]
+    point = np.broadcast_to(np.arange(n)[:, None], rows.shape)
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    pixel, point = (rows * w + cols)[inside], point[inside]
+    by = np.lexsort((point, depth[point], pixel))  # per pixel: nearest, then earliest
+    first = np.r_[True, pixel[by][1:] != pixel[by][:-1]]
+    expected = np.zeros((h * w, 3), np.uint8)
+    expected[pixel[by][first]] = colours[point[by][first]]
+    out = render_depth((h, w), proj, colours, radius=radius)
+    np.testing.assert_array_equal(out.reshape(-1, 3), expected)
+
+
 def test_grey_image_becomes_bgr() -> None:
     grey = np.full((H, W), 90, dtype=np.uint8)
     out = render_overlay(grey, make_projection([(1.0, 1.0)], [1.0]), np.array([RED], np.uint8))
