@@ -138,6 +138,10 @@ def test_ros2_bag_gives_the_same_numbers(tmp_path: Path, compressed: bool, padde
         check_metrics(m, expected(scans[i], P, 1242, 375))
     topics = {t for t, _, _ in decoded(out, "/fusion/")}
     assert "/fusion/front/overlay" in topics  # camera name from /camera/front/image_raw
+    # Raw or compressed images and PointCloud2 scans reach the workers intact.
+    parallel = tmp_path / "parallel.mcap"
+    fuse(bag, parallel, FuseOptions(workers=2))
+    assert parallel.read_bytes() == out.read_bytes()
 
 
 def test_outputs_follow_the_contract(converted: Path, tmp_path: Path) -> None:
