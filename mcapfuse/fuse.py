@@ -17,6 +17,7 @@ import itertools
 import json
 import multiprocessing
 import os
+import threading
 from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -168,6 +169,22 @@ def _init_worker() -> None:
     cv2.setNumThreads(1)
     threadpool_limits(1)
     keep_freed_memory()
+    _exit_with_parent()
+
+
+def _exit_with_parent() -> None:
+    """End this worker when the main process ends, however it ends (kill -9, the OOM
+    killer): the pool's queues would keep it waiting for work forever, and with it the
+    shared-memory slots, which the resource tracker removes once the workers are gone."""
+    parent = multiprocessing.parent_process()
+    if parent is None:  # pragma: no cover - always set in a pool's worker
+        return
+
+    def watch() -> None:
+        parent.join()  # returns when the parent's end of its sentinel pipe closes
+        os._exit(1)
+
+    threading.Thread(target=watch, name="watch-parent", daemon=True).start()
 
 
 _frames_done = itertools.count(1)  # in this process

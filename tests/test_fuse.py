@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -26,7 +30,7 @@ from ros2bag import kitti_camera_pose, write_bag
 from test_convert import run_error
 
 from mcapfuse.cli import main
-from mcapfuse.convert import convert
+from mcapfuse.convert import ConvertOptions, convert
 from mcapfuse.errors import UsageError
 from mcapfuse.fuse import FuseOptions, fuse
 from mcapfuse.recording.build import timestamp
@@ -258,6 +262,47 @@ def test_workers_without_shared_memory_give_identical_bytes(
     fuse(converted, b, FuseOptions(workers=2))
     assert made, "the pass never asked for shared memory"
     assert a.read_bytes() == b.read_bytes()
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def _alive(pid: int) -> bool:
+    """Whether `pid` runs (a zombie nobody reaps has ended)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2] != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")
+def test_workers_end_when_the_main_process_is_killed(tmp_path: Path) -> None:
+    """kill -9 of the main process (as the OOM killer does it) ends its workers too, so
+    none waits for work forever or keeps the shared-memory slots alive."""
+    require(DRIVE_0052)
+    src, out = tmp_path / "in.mcap", tmp_path / "out.mcap"
+    convert(DRIVE_0052, src, ConvertOptions(cameras=("02",), compression="none"))
+    cmd = [sys.executable, "-m", "mcapfuse", "fuse", str(src), "-o", str(out)]
+    proc = subprocess.Popen([*cmd, "--workers", "2", "--quiet"], stderr=subprocess.DEVNULL)
+    workers: list[int] = []
+    deadline = time.monotonic() + 60
+    while len(workers) < 2 and proc.poll() is None and time.monotonic() < deadline:
+        # The pool's workers are children of the forkserver, a child of the main process.
+        workers = [w for server in _children(proc.pid) for w in _children(server)]
+        time.sleep(0.01)
+    assert len(workers) == 2, "the pass ended before its two workers were seen"
+    proc.kill()
+    assert proc.wait() == -signal.SIGKILL
+    deadline = time.monotonic() + 10
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(w) for w in workers)
+    assert not out.exists()
 
 
 def test_input_never_changed_and_list(
