@@ -280,13 +280,19 @@ def _alive(pid: int) -> bool:
     return stat[stat.rindex(")") + 2] != "Z"
 
 
+def _segments() -> set[str]:
+    """The shared-memory segments Python made on this machine (POSIX, Linux's /dev/shm)."""
+    return {p.name for p in Path("/dev/shm").glob("psm_*")}
+
+
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")
 def test_workers_end_when_the_main_process_is_killed(tmp_path: Path) -> None:
-    """kill -9 of the main process (as the OOM killer does it) ends its workers too, so
-    none waits for work forever or keeps the shared-memory slots alive."""
+    """kill -9 of the main process mid-pass (as the OOM killer does it) ends its workers
+    too, so none waits for work forever, and the shared-memory slots go with them."""
     require(DRIVE_0052)
     src, out = tmp_path / "in.mcap", tmp_path / "out.mcap"
     convert(DRIVE_0052, src, ConvertOptions(cameras=("02",), compression="none"))
+    before = _segments()
     cmd = [sys.executable, "-m", "mcapfuse", "fuse", str(src), "-o", str(out)]
     proc = subprocess.Popen([*cmd, "--workers", "2", "--quiet"], stderr=subprocess.DEVNULL)
     workers: list[int] = []
@@ -296,12 +302,16 @@ def test_workers_end_when_the_main_process_is_killed(tmp_path: Path) -> None:
         workers = [w for server in _children(proc.pid) for w in _children(server)]
         time.sleep(0.01)
     assert len(workers) == 2, "the pass ended before its two workers were seen"
+    time.sleep(0.3)  # a few of the 40 frames in: every slot made (1 s for all of them)
     proc.kill()
-    assert proc.wait() == -signal.SIGKILL
+    assert proc.wait() == -signal.SIGKILL, "the pass ended before it was killed"
     deadline = time.monotonic() + 10
-    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+    while (any(_alive(w) for w in workers) or _segments() - before) and (
+        time.monotonic() < deadline
+    ):
         time.sleep(0.05)
     assert not any(_alive(w) for w in workers)
+    assert not _segments() - before  # removed by the resource tracker, once alone
     assert not out.exists()
 
 
