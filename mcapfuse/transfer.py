@@ -13,7 +13,8 @@ before it frees the slot.
 
 Where shared memory is missing or short (a container's small /dev/shm, where a write
 past its end would kill the process with SIGBUS), `PayloadSlots.put` returns None and
-the frame goes through the pipe as before.
+the frame goes through the pipe as before; a segment's memory is reserved when it is
+made (posix_fallocate), so what fits then cannot fault later.
 """
 
 from __future__ import annotations
@@ -118,6 +119,7 @@ class PayloadSlots:
 
 
 def _create(size: int) -> SharedMemory | None:
+    """Return a new segment of `size` bytes whose memory is reserved, or None."""
     try:
         stat = os.statvfs(_SHM_DIR)
     except OSError:
@@ -125,9 +127,22 @@ def _create(size: int) -> SharedMemory | None:
     if stat is not None and stat.f_bavail * stat.f_frsize < 2 * size:
         return None
     try:
-        return SharedMemory(create=True, size=size)
+        segment = SharedMemory(create=True, size=size)
     except OSError:
         return None
+    if stat is not None:
+        # Reserve the pages now: tmpfs allocates them when first written, and a write
+        # it has no room for (others may fill /dev/shm meanwhile) is a SIGBUS.
+        try:
+            fd = os.open(os.path.join(_SHM_DIR, segment.name), os.O_RDWR)
+            try:
+                os.posix_fallocate(fd, 0, size)
+            finally:
+                os.close(fd)
+        except OSError:
+            _remove(segment)
+            return None
+    return segment
 
 
 def _buffer(segment: SharedMemory) -> memoryview:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from multiprocessing.shared_memory import SharedMemory
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -97,3 +98,20 @@ def test_results_come_back_through_the_slot() -> None:
         assert give_back(payload, too_big) is None  # the pipe then
     finally:
         slots.close()
+
+
+@pytest.mark.skipif(not Path("/dev/shm").is_dir(), reason="reserves memory in /dev/shm only")
+def test_a_segment_whose_memory_cannot_be_reserved_is_not_used(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    def full(fd: int, offset: int, length: int) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr("os.posix_fallocate", full)
+    before = set(Path("/dev/shm").glob("psm_*"))
+    slots = PayloadSlots()
+    try:
+        assert slots.put(b"png", cloud(100)) is None
+    finally:
+        slots.close()
+    assert set(Path("/dev/shm").glob("psm_*")) == before  # made, then removed
