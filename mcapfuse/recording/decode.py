@@ -232,11 +232,11 @@ def _unpack_points(
     ):
         # Little-endian float32 fields on 4-byte boundaries (KITTI's x, y, z, intensity;
         # most drivers'): the points as rows of words, and the fields' columns taken in
-        # one copy (4x faster than a strided copy per field).
+        # one copy (2 to 4x faster than a strided copy per field).
         cols = [offset // 4 for _, offset, _ in chosen]
         rows = np.frombuffer(data, _F4, count=n_points * words).reshape(n_points, words)
-        columns = rows if cols == list(range(words)) else rows[:, cols]
-        return columns.astype(np.float32), tuple(name for name, _, _ in chosen)
+        columns = rows.copy() if cols == list(range(words)) else rows[:, cols]
+        return columns.astype(np.float32, copy=False), tuple(name for name, _, _ in chosen)
     out = np.empty((height, width, len(chosen)), dtype=np.float32)
     if n_points:
         for j, (_, offset, dtype) in enumerate(chosen):
