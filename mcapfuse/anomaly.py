@@ -142,19 +142,19 @@ def _fmt(v: float) -> str:
     return f"{v:.0f}" if abs(v) >= 1000 else f"{v:.4g}"
 
 
-def import_in_background() -> threading.Thread:
-    """Start importing scikit-learn's Isolation Forest in a thread; return the thread.
+def import_in_background() -> None:
+    """Start importing scikit-learn's Isolation Forest in a thread.
 
     The import takes about a second (scikit-learn, SciPy), which a pass that scores its
     frames at the end can spend on it while its workers fuse; the import lock makes the
     model's own import wait for this one, not repeat it.
     """
-    thread = threading.Thread(
-        target=importlib.import_module, args=("sklearn.ensemble",), name="import-sklearn"
-    )
-    thread.daemon = True
-    thread.start()
-    return thread
+    threading.Thread(
+        target=importlib.import_module,
+        args=("sklearn.ensemble",),
+        name="import-sklearn",
+        daemon=True,
+    ).start()
 
 
 @dataclass(frozen=True, eq=False)

@@ -214,14 +214,20 @@ class _SharedResult:
 
 
 def _fuse_shared(
-    task: FrameTask, payload: SharedPayload, fields: tuple[str, ...]
+    task: FrameTask, payload: SharedPayload, scan: PointCloud
 ) -> FrameResult | _SharedResult | str:
-    """In a worker: fill in a task's image bytes and scan from shared memory, fuse, and
-    put the serialised messages back there when they fit."""
+    """In a worker: fill in a task's image bytes and `scan`'s points (both sent empty)
+    from shared memory, fuse, and put the serialised messages back there when they fit."""
     data, cloud = take(payload)
-    intensity = cloud[:, fields.index("intensity")] if "intensity" in fields else None
-    image = replace(task.image, data=data)
-    result = _fuse_or_skip(replace(task, image=image, xyz=cloud[:, :3], intensity=intensity))
+    scan = replace(scan, data=cloud)
+    result = _fuse_or_skip(
+        replace(
+            task,
+            image=replace(task.image, data=data),
+            xyz=scan.xyz,
+            intensity=scan.field("intensity"),
+        )
+    )
     if isinstance(result, str):
         return result
     lengths = give_back(payload, [result.overlay, result.depth, result.panel, result.points])
@@ -231,7 +237,7 @@ def _fuse_shared(
     return _SharedResult(bare, lengths)
 
 
-_NO_POINTS = np.zeros((0, 3), np.float32)
+_NO_POINTS = np.zeros((0, 3), np.float32)  # what a task sent through shared memory holds
 
 
 @dataclass
@@ -467,7 +473,8 @@ class _Fuser:
         elif (shared := self.slots.put(p.image.data, scan.data)) is not None:
             slot, payload = shared
             bare = replace(task, image=replace(p.image, data=b""), xyz=_NO_POINTS, intensity=None)
-            job = self.pool.submit(_fuse_shared, bare, payload, scan.fields)
+            no_points = np.zeros((0, scan.data.shape[1]), np.float32)
+            job = self.pool.submit(_fuse_shared, bare, payload, replace(scan, data=no_points))
         else:  # no shared memory to spare: through the pool's pipe
             job = self.pool.submit(_fuse_or_skip, task)
         self.inflight.append((p, job, slot))

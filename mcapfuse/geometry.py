@@ -226,14 +226,14 @@ class Projection:
 
     `index` (M,) indexes the valid points of the input, `uv` (M, 2) float pixels,
     `depth_m` (M,) camera Z. A point is valid when Z > 0 and 0 <= u < W, 0 <= v < H.
-    `front`, when known, indexes the points with Z > 0 wherever they land (a superset
-    of `index`, ascending).
+    `front` indexes the points with Z > 0 wherever they land (a superset of `index`,
+    ascending).
     """
 
     index: npt.NDArray[np.intp]
     uv: FloatArray
     depth_m: FloatArray
-    front: npt.NDArray[np.intp] | None = None
+    front: npt.NDArray[np.intp]
 
 
 def project_points(

@@ -180,7 +180,6 @@ def _alignment(
     reaches 90 degrees from the optical axis), so their weights are those of the whole
     scan.
     """
-    assert proj.front is not None  # project_points always sets it
     front = task.xyz[proj.front]
     weights = depth_discontinuities(front)
     edges = weights > 0

@@ -21,10 +21,11 @@ def camera() -> CameraModel:
 
 
 def make_projection(uv: list[tuple[float, float]], depth_m: list[float]) -> Projection:
-    """Return a Projection of hand-placed pixels and depths."""
+    """Return a Projection of hand-placed pixels and depths (every point valid)."""
     n = len(depth_m)
     return Projection(
         index=np.arange(n, dtype=np.intp),
+        front=np.arange(n, dtype=np.intp),
         uv=np.asarray(uv, dtype=np.float64).reshape(n, 2),
         depth_m=np.asarray(depth_m, dtype=np.float64),
     )

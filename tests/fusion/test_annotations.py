@@ -75,7 +75,9 @@ def test_field_numbers_match_the_schema() -> None:
 @pytest.mark.parametrize("n", [0, 1, 5, 20_000])
 def test_round_trip_reads_back_coordinates_and_colours(n: int) -> None:
     proj, colours = random_projection(max(n, 3))
-    proj = Projection(index=proj.index[:n], uv=proj.uv[:n], depth_m=proj.depth_m[:n])
+    proj = Projection(
+        index=proj.index[:n], uv=proj.uv[:n], depth_m=proj.depth_m[:n], front=proj.front
+    )
     colours = colours[:n]
     msg = points_annotation(STAMP_NS, proj, colours, thickness=2.5)
     parsed = ImageAnnotations.FromString(msg.SerializeToString())
