@@ -29,8 +29,6 @@ import numpy as np
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.Log_pb2 import Log
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.summary import Summary
 
@@ -54,7 +52,13 @@ from .messages import AnomalyScore, FusionMetrics
 from .recording.build import timestamp
 from .recording.decode import decode_message
 from .recording.discover import Discovery, discover
-from .recording.read import messages_in_order, open_binary, prefetch, resolve_input
+from .recording.read import (
+    messages_in_order,
+    open_binary,
+    prefetch,
+    read_summary,
+    resolve_input,
+)
 from .recording.writer import Compression, McapOutput, check_output
 from .report import CameraFrames, message_fields, summarise
 from .transfer import PayloadSlots, SharedPayload, give_back, take
@@ -268,12 +272,12 @@ def list_channels(path: Path, options: FuseOptions = FuseOptions()) -> str:
     """Return what `fuse --list` prints: the channels and how they were matched."""
     path = resolve_input(path)
     with open_binary(path) as f:
-        return _discover(f, path, options).describe()
+        return _discover(read_summary(f, path), path, options).describe()
 
 
-def _discover(f: Any, path: Path, options: FuseOptions) -> Discovery:
+def _discover(summary: Summary, path: Path, options: FuseOptions) -> Discovery:
     return discover(
-        f,
+        summary,
         lidar=options.lidar,
         cameras=list(options.cameras) if options.cameras else None,
         calibration=options.calibration,
@@ -698,7 +702,8 @@ def fuse(
     check_output(out, force=options.force, inputs=(input_path,))
     keep_freed_memory()  # this process's allocator, for the pass (see mcapfuse.memory)
     with open_binary(input_path) as f:
-        disc = _discover(f, input_path, options)
+        summary = read_summary(f, input_path)
+        disc = _discover(summary, input_path, options)
         for note in disc.notes:
             warn(note)
         # Fusing into a copy of a fused file would put two passes on the same channels.
@@ -711,15 +716,14 @@ def fuse(
                 f"{input_path} already holds fused channels ({', '.join(fused[:3])}); "
                 "fuse the original recording, or write --sidecar"
             )
-        f.seek(0)
-        summary = _summary(f) if not options.sidecar and live is None else None
         # A full copy takes the input's chunks as they are when its summary counts its
-        # messages; otherwise (no summary, or live clients to feed) message by message.
-        copy_messages = not options.sidecar and summary is None
+        # messages; otherwise (no statistics, or live clients to feed) message by message.
+        verbatim = not options.sidecar and live is None and summary.statistics is not None
+        copy_messages = not options.sidecar and not verbatim
         needed = None if copy_messages else _needed_topics(disc)
         total = sum(c.count for c in disc.channels if c.count > 0 and _wanted(c.topic, needed))
         with McapOutput(out, compression=options.compression, zstd_level=ZSTD_LEVEL) as writer:
-            if summary is not None:
+            if verbatim:
                 writer.copy_recording(input_path, summary)
             sink: McapOutput | LiveTee = writer
             if live is not None:
@@ -791,16 +795,6 @@ def _decode_in_order(
             except RecordingError as err:
                 decoded = err
         yield schema, channel, message, decoded
-
-
-def _summary(f: BinaryIO) -> Summary | None:
-    """Return the file's summary when it has statistics (what a verbatim copy needs)."""
-    try:
-        summary = make_reader(f).get_summary()
-    except (McapError, ValueError, EOFError, OSError):
-        summary = None  # damaged: the message-by-message pass says how
-    f.seek(0)
-    return summary if summary is not None and summary.statistics is not None else None
 
 
 def _needed_topics(disc: Discovery) -> list[str]:

@@ -35,7 +35,7 @@ from .errors import RecordingError
 from .fuse import EVENTS_TOPIC, output_topics
 from .recording.decode import kind_of
 from .recording.discover import camera_name, match_calibration
-from .recording.read import resolve_input
+from .recording.read import open_binary, read_summary, resolve_input
 from .recording.writer import check_output
 
 __all__ = ["PLOT_FIELDS", "build_layout", "write_layout"]
@@ -71,19 +71,13 @@ class _Recording:
 
 def _read(path: Path) -> _Recording:
     path = resolve_input(path)
-    try:
-        with path.open("rb") as f:
-            reader = make_reader(f)
-            summary = reader.get_summary()
-            if summary is None:
-                raise RecordingError(
-                    f"{path}: MCAP file has no summary section; expected an indexed file"
-                )
-            runs = [dict(m.metadata) for m in reader.iter_metadata() if m.name == "mcapfuse.run"]
-    except RecordingError:
-        raise
-    except Exception as err:  # mcap raises several unrelated types on a damaged file
-        raise RecordingError(f"{path}: not a readable MCAP file ({err})") from err
+    with open_binary(path) as f:
+        summary = read_summary(f, path)
+        try:
+            metadata = list(make_reader(f).iter_metadata())
+        except Exception as err:  # mcap raises several unrelated types on a damaged file
+            raise RecordingError(f"{path}: not a readable MCAP file ({err})") from err
+    runs = [dict(m.metadata) for m in metadata if m.name == "mcapfuse.run"]
     schemas: dict[str, str] = {}
     for _, ch in sorted(summary.channels.items()):
         schema = summary.schemas.get(ch.schema_id)

@@ -121,20 +121,19 @@ def read_fused(path: Path) -> FusedRecording:
     Only those channels are decoded (the images and scans beside them are not). Raises
     RecordingError when the file holds no /fusion/<camera>/metrics channel.
     """
-    from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
 
     from .messages import GROUND_TRUTH_TOPIC
-    from .recording.read import messages_in_order, resolve_input
+    from .recording.read import messages_in_order, open_binary, read_summary, resolve_input
 
     path = resolve_input(Path(path))
     cams: dict[str, CameraFrames] = {}
     labels: dict[int, dict[str, float]] = {}
     factory = DecoderFactory()
-    with path.open("rb") as f:
-        summary = make_reader(f).get_summary()
-        schemas = summary.schemas if summary is not None else {}
-        channels = summary.channels.values() if summary is not None else []
+    with open_binary(path) as f:
+        summary = read_summary(f, path)
+        schemas = summary.schemas
+        channels = summary.channels.values()
         topics = [
             c.topic
             for c in channels

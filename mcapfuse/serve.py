@@ -769,21 +769,19 @@ class PlaybackSummary:
 
 def _open_recording(path: Path) -> tuple[BinaryIO, list[tuple[int, ChannelSpec]], int, int]:
     """Open `path` and return the file, its channels (file id, spec) and its time span."""
-    from .recording.read import resolve_input  # the same checks and messages as fuse
+    from .recording.read import (  # the same checks and messages as fuse
+        open_binary,
+        read_summary,
+        resolve_input,
+    )
 
     path = resolve_input(Path(path))
+    f = open_binary(path)
     try:
-        f = path.open("rb")
-    except OSError as err:
-        raise RecordingError(f"cannot read {path}: {err.strerror}") from err
-    try:
-        summary = make_reader(f).get_summary()
-    except Exception as err:  # mcap raises several unrelated types on a damaged file
+        summary = read_summary(f, path)
+    except RecordingError:
         f.close()
-        raise RecordingError(f"{path}: not a readable MCAP file ({err})") from err
-    if summary is None:
-        f.close()
-        raise RecordingError(f"{path}: MCAP file has no summary section; expected an indexed file")
+        raise
     specs = []
     for cid, ch in sorted(summary.channels.items()):
         name, encoding, data = _schema_fields(summary.schemas.get(ch.schema_id))

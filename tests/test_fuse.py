@@ -507,6 +507,36 @@ def test_truncated_missing_and_not_mcap(
     assert not (tmp_path / "o.mcap").exists()
 
 
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["fuse", "{cut}", "-o", "{out}"],
+        ["fuse", "{cut}", "--list"],
+        ["report", "{cut}"],
+        ["train", "{cut}", "-o", "{out}"],
+        ["layout", "{cut}", "-o", "{out}"],
+        ["evaluate", "{cut}"],
+        ["degrade", "{cut}", "-o", "{out}", "--condition", "dust:0.5"],
+    ],
+    ids=lambda c: "-".join(a for a in c if not a.startswith("{")),
+)
+def test_every_command_says_a_cut_file_ends_early(
+    command: list[str], converted: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A recording cut short (a copy stopped, a logger killed) is named as such by every
+    command that reads one, rather than as a parse error deep in the file."""
+    fused = tmp_path / "fused.mcap"
+    fuse(converted, fused, FuseOptions(workers=1))
+    cut, out = tmp_path / "cut.mcap", tmp_path / "o.out"
+    data = fused.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    argv = [a.format(cut=cut, out=out) for a in command]
+    line = run_error(capsys, argv)
+    assert f"{cut}: the file ends early ({len(data) * 2 // 3:,} bytes" in line
+    assert "mcap recover" in line
+    assert not out.exists()
+
+
 def test_unpaired_images_are_reported(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     src = write_recording(tmp_path / "in.mcap", [cloud()])
     line = run_error(

@@ -33,7 +33,6 @@ from typing import Any, BinaryIO, Literal
 
 import numpy as np
 import numpy.typing as npt
-from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap_protobuf.schema import build_file_descriptor_set
 
@@ -46,7 +45,7 @@ from ..imaging import decode_image
 from ..messages import GROUND_TRUTH_TOPIC, DegradationLabel
 from ..recording.build import timestamp
 from ..recording.decode import decode_message, decoder_for, kind_of
-from ..recording.read import messages_in_order, resolve_input
+from ..recording.read import messages_in_order, open_binary, read_summary, resolve_input
 from ..recording.writer import Compression, McapOutput, check_output
 from ..types import CameraModel, FloatArray, Image, PointCloud, Transform
 from .codec import (
@@ -169,12 +168,7 @@ def _select(
     f: BinaryIO, path: Path, options: DegradeOptions, specs: Sequence[ConditionSpec]
 ) -> _Channels:
     """Choose the LiDAR, cameras, transforms and frame clock from the summary alone."""
-    try:
-        summary = make_reader(f).get_summary()
-    except Exception as err:
-        raise RecordingError(f"{path}: not a readable MCAP file ({err})") from err
-    if summary is None:
-        raise RecordingError(f"{path}: MCAP file has no summary section; expected an indexed file")
+    summary = read_summary(f, path)
     stats = summary.statistics
     by_id = dict(stats.channel_message_counts) if stats is not None else {}
     kinds: dict[str, list[str]] = {}
@@ -917,14 +911,9 @@ def degrade(input_path: Path, out: Path, options: DegradeOptions) -> DegradeSumm
     _check_options(options)
     input_path, out = resolve_input(Path(input_path)), Path(out)
     check_output(out, force=options.force, inputs=(input_path,))
-    try:
-        f = input_path.open("rb")
-    except OSError as err:
-        raise RecordingError(f"cannot read {input_path}: {err.strerror}") from err
-    with f:
+    with open_binary(input_path) as f:
         channels = _select(f, input_path, options, specs)
         summary = DegradeSummary(out, channels.clock, channels.lidar, channels.cameras)
-        f.seek(0)
         total = sum(channels.counts.values()) or None
         workers = options.workers or min(4, default_workers())
         pool = ThreadPoolExecutor(workers, thread_name_prefix="degrade") if workers > 1 else None

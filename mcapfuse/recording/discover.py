@@ -8,10 +8,9 @@ from __future__ import annotations
 
 from collections.abc import Set
 from dataclasses import dataclass, field
-from typing import BinaryIO
 
-from mcap.reader import make_reader
 from mcap.records import Channel, Schema, Statistics
+from mcap.summary import Summary
 
 from ..errors import RecordingError
 from .decode import decoder_for, kind_of
@@ -138,24 +137,19 @@ def match_calibration(image_topic: str, calibrations: list[str]) -> tuple[str | 
 
 
 def discover(
-    f: BinaryIO,
+    summary: Summary,
     *,
     lidar: str | None = None,
     cameras: list[str] | None = None,
     calibration: str | None = None,
     path: str = "input",
 ) -> Discovery:
-    """Classify the channels of an MCAP file and choose what to fuse.
+    """Classify the channels of an MCAP file (its `summary`, see `read_summary`) and
+    choose what to fuse.
 
     Raises RecordingError listing the channels found when there is no LiDAR, no camera,
     no calibration, or a chosen topic does not exist or is of the wrong kind.
     """
-    try:
-        summary = make_reader(f).get_summary()
-    except Exception as err:  # mcap raises several unrelated types on a damaged file
-        raise RecordingError(f"{path}: not a readable MCAP file ({err})") from err
-    if summary is None:
-        raise RecordingError(f"{path}: MCAP file has no summary section; expected an indexed file")
     schemas: dict[int, Schema] = summary.schemas
     stats: Statistics | None = summary.statistics
     counts = dict(stats.channel_message_counts) if stats is not None else {}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 from collections.abc import Iterable, Iterator, Sequence
@@ -11,10 +12,12 @@ from typing import BinaryIO, TypeVar
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
+from mcap.summary import Summary
 
 from ..errors import RecordingError
+from .mcapwriter import MCAP0_MAGIC
 
-__all__ = ["messages_in_order", "open_binary", "prefetch", "resolve_input"]
+__all__ = ["messages_in_order", "open_binary", "prefetch", "read_summary", "resolve_input"]
 
 T = TypeVar("T")
 
@@ -47,7 +50,7 @@ def resolve_input(path: Path) -> Path:
         raise RecordingError(
             f"{path} is a ROS 1 bag; convert it to MCAP first (mcap convert {path.name} out.mcap)"
         )
-    if head[:8] != b"\x89MCAP0\r\n":
+    if head[:8] != MCAP0_MAGIC:
         raise RecordingError(f"{path} is not an MCAP file (it does not start with the MCAP magic)")
     return path
 
@@ -58,6 +61,34 @@ def open_binary(path: Path) -> BinaryIO:
         return Path(path).open("rb")
     except OSError as err:
         raise RecordingError(f"cannot read {path}: {err.strerror}") from err
+
+
+def read_summary(f: BinaryIO, path: Path) -> Summary:
+    """Return the summary section of the indexed MCAP file open as `f` (rewound after).
+
+    Raises RecordingError naming the file when it ends early (without the closing
+    magic: cut short, or still being written), is otherwise unreadable, or has no
+    summary section.
+    """
+    size = f.seek(0, os.SEEK_END)
+    f.seek(max(0, size - len(MCAP0_MAGIC)))
+    complete = size >= 2 * len(MCAP0_MAGIC) and f.read(len(MCAP0_MAGIC)) == MCAP0_MAGIC
+    f.seek(0)
+    if not complete:
+        raise RecordingError(
+            f"{path}: the file ends early ({size:,} bytes, without the MCAP footer: cut short, "
+            "or still being written); `mcap recover` (the mcap CLI) rebuilds a complete file "
+            "from what is readable"
+        )
+    try:
+        summary = make_reader(f).get_summary()
+    except Exception as err:  # mcap raises several unrelated types on a damaged file
+        raise RecordingError(f"{path}: not a readable MCAP file ({err})") from err
+    finally:
+        f.seek(0)
+    if summary is None:
+        raise RecordingError(f"{path}: MCAP file has no summary section; expected an indexed file")
+    return summary
 
 
 def messages_in_order(
