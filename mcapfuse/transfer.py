@@ -63,7 +63,7 @@ class PayloadSlots:
     """The main process's shared-memory slots, one per frame in flight."""
 
     def __init__(self) -> None:
-        self._segments: list[SharedMemory] = []
+        self._segments: list[SharedMemory | None] = []  # by slot; None: none made yet
         self._free: list[int] = []
 
     def put(self, image: bytes, cloud: npt.NDArray[np.float32]) -> tuple[int, SharedPayload] | None:
@@ -75,20 +75,18 @@ class PayloadSlots:
         shape = (int(cloud.shape[0]), int(cloud.shape[1]))
         offset = _cloud_offset(len(image))
         need = offset + cloud.nbytes
-        slot = self._free.pop() if self._free else len(self._segments)
-        segment = self._segments[slot] if slot < len(self._segments) else None
+        if not self._free:
+            self._free.append(len(self._segments))
+            self._segments.append(None)
+        slot = self._free.pop()
+        segment = self._segments[slot]
         if segment is None or segment.size < need:
-            fresh = _create(max(MIN_SEGMENT, int(need * GROWTH)))
-            if fresh is None:
-                if segment is not None:
-                    self._free.append(slot)
-                return None
             if segment is not None:
                 _remove(segment)
-                self._segments[slot] = fresh
-            else:
-                self._segments.append(fresh)
-            segment = fresh
+            segment = self._segments[slot] = _create(max(MIN_SEGMENT, int(need * GROWTH)))
+            if segment is None:
+                self._free.append(slot)
+                return None
         buf = _buffer(segment)
         buf[: len(image)] = image
         view = np.ndarray(shape, np.float32, buffer=buf, offset=offset)
@@ -98,7 +96,9 @@ class PayloadSlots:
 
     def take_back(self, slot: int, lengths: Sequence[int]) -> list[bytes]:
         """Return the byte strings of `lengths` a worker wrote into a slot (`give_back`)."""
-        buf = _buffer(self._segments[slot])
+        segment = self._segments[slot]
+        assert segment is not None  # the slot carried a frame
+        buf = _buffer(segment)
         parts, start = [], 0
         for n in lengths:
             parts.append(bytes(buf[start : start + n]))
@@ -113,7 +113,8 @@ class PayloadSlots:
     def close(self) -> None:
         """Remove every segment (after the workers are done)."""
         for segment in self._segments:
-            _remove(segment)
+            if segment is not None:
+                _remove(segment)
         self._segments.clear()
         self._free.clear()
 
