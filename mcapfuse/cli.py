@@ -441,6 +441,7 @@ def _add_fleet(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     _add_discovery(f)
     _add_fused_output(f)
+    _add_window(f)
     _add_rendering(f)
     _add_anomaly(f)
     f.set_defaults(run=_cmd_fleet_fuse)
@@ -532,6 +533,25 @@ def _add_fused_output(p: _Container) -> None:
     )
 
 
+def _topic_list(text: str) -> tuple[str, ...]:
+    return tuple(t.strip() for t in text.split(",") if t.strip())
+
+
+def _add_window(p: _Container) -> None:
+    """Add the part of the input fused and copied (fuse, fleet fuse)."""
+    g = p.add_argument_group("window (of log time; docs: Time windows)")
+    when = "an RFC 3339 time (2011-09-26T13:02:25.5Z) or seconds from the recording's start"
+    g.add_argument("--start", metavar="TIME", help=f"{when} (included; default the first)")
+    g.add_argument("--end", metavar="TIME", help=f"{when} (included; default the last)")
+    g.add_argument(
+        "--topics",
+        type=_topic_list,
+        metavar="TOPIC,...",
+        help="the input topics the full copy keeps (default all; the fused ones are "
+        "chosen by --lidar and --camera)",
+    )
+
+
 def _add_anomaly(p: _Container, *, features: bool = True, model: bool = True) -> None:
     """Add the anomaly model's options (fuse, train, evaluate, fleet fuse)."""
     from .anomaly import DEFAULT_DEVIATION
@@ -604,6 +624,9 @@ def _fuse_options(args: argparse.Namespace) -> FuseOptions:
         deviation=args.deviation,
         model=args.model,
         strict=args.strict,
+        start=args.start,
+        end=args.end,
+        topics=args.topics or None,
     )
 
 
@@ -632,6 +655,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_discovery(f)
     f.add_argument("--workers", type=int, default=None, help="processes (default: usable cores)")
     _add_fused_output(f)
+    _add_window(f)
     _add_rendering(f)
     _add_anomaly(f)
     f.add_argument("--layout", type=Path, metavar="JSON", help="also write a layout for -o")

@@ -27,6 +27,7 @@ from ..recording.discover import Discovery, discover
 from ..recording.pipeline import finish_output, open_output, open_recording, run
 from ..recording.read import open_binary, read_summary, resolve_input
 from ..recording.sink import Sink, Tee
+from ..recording.window import TimeWindow, WindowRead, is_latched, resolve_window
 from .contract import EVENTS_TOPIC, OUTPUT_TYPES, ZSTD_LEVEL, output_topics
 from .fusepass import FusePass
 from .results import FuseOptions, FuseSummary
@@ -79,24 +80,39 @@ def fuse(
         for note in disc.notes:
             warn(note)
         _check_not_fused(rec.path, disc, options)
+        _check_topics(rec.path, rec.summary, options.topics)
+        window = resolve_window(rec.summary, rec.path, options.start, options.end)
         # A full copy takes the input's chunks as they are when its summary counts its
-        # messages; otherwise (no statistics, or another sink to feed) message by message.
-        verbatim = not options.sidecar and sink is None and rec.summary.statistics is not None
+        # messages and it is copied whole; otherwise (no statistics, another sink to feed,
+        # a window or some topics) message by message.
+        verbatim = (
+            not options.sidecar
+            and sink is None
+            and rec.summary.statistics is not None
+            and not options.cut
+        )
         copy_messages = not options.sidecar and not verbatim
         with open_output(
             rec, out, compression=options.compression, zstd_level=ZSTD_LEVEL, verbatim=verbatim
         ) as writer:
+            if copy_messages and options.cut:  # each input channel, with messages or not
+                writer.declare_channels(rec.summary, options.topics)
             out_sink: Sink = writer if sink is None else Tee(writer, sink)
             _declare(out_sink, disc, options)
             fuser = FusePass(
-                disc, options, out_sink, copy_messages=copy_messages, load_model=not defer_scores
+                disc,
+                options,
+                out_sink,
+                copy_messages=copy_messages,
+                load_model=not defer_scores,
+                window=window,
             )
             if fuser.frames.parallel:
                 # The main process mostly waits for the workers: it has time for the
                 # anomaly model's import now (with no pool, the import would slow the
                 # fusion in this process by as much as it saves).
                 import_in_background()
-            run(rec, fuser, desc="fuse")
+            run(rec, fuser, desc="fuse", window=_window_read(rec.summary, disc, options, window))
             if not defer_scores:
                 fuser.score_anomalies()
             if not any(c.fused for c in fuser.summary.values()):
@@ -125,6 +141,38 @@ def _check_not_fused(path: Path, disc: Discovery, options: FuseOptions) -> None:
             f"{path} already holds fused channels ({', '.join(fused[:3])}); "
             "fuse the original recording, or write --sidecar"
         )
+
+
+def _check_topics(path: Path, summary: Summary, topics: tuple[str, ...] | None) -> None:
+    """Refuse a `--topics` name the input has no channel of (UsageError)."""
+    present = {c.topic for c in summary.channels.values()}
+    missing = [t for t in topics or () if t not in present]
+    if missing:
+        raise UsageError(
+            f"{path} has no topic {', '.join(missing)} (--topics); it has "
+            f"{', '.join(sorted(present))}"
+        )
+
+
+def _window_read(
+    summary: Summary, disc: Discovery, options: FuseOptions, window: TimeWindow | None
+) -> WindowRead | None:
+    """Return how the pass reads `window` (None: the whole recording): the calibrations
+    and latched channels in force at its start (not the fused images and scans), the
+    transforms per child frame, the scans within max_sync_ms outside it."""
+    if window is None:
+        return None
+    sensors = {disc.lidar_topic, *(c.image_topic for c in disc.cameras)}
+    latched = {c.topic for c in disc.channels if c.kind == "calibration"}
+    latched |= {c.topic for c in summary.channels.values() if is_latched(c)}
+    transforms = frozenset(disc.transform_topics)
+    return WindowRead(
+        window,
+        latched=frozenset(latched - transforms - sensors),
+        transforms=transforms,
+        margin=frozenset({disc.lidar_topic}),
+        margin_ns=int(options.max_sync_ms * 1e6),
+    )
 
 
 def _declare(sink: Sink, disc: Discovery, options: FuseOptions) -> None:

@@ -41,6 +41,7 @@ from ..recording.pipeline import (
     calibration_key,
 )
 from ..recording.sink import Sink
+from ..recording.window import TimeWindow
 from ..report import message_fields
 from ..sync import LAG_LIMIT_NS, Decision, Pairing
 from ..types import Calibration, CameraModel, Image, PointCloud
@@ -89,6 +90,7 @@ class FusePass:
         *,
         copy_messages: bool,
         load_model: bool = True,
+        window: TimeWindow | None = None,
     ) -> None:
         self.disc = disc
         self.options = options
@@ -96,6 +98,11 @@ class FusePass:
         # Whether every input message goes through this pass to the output (interleaved
         # with the fused ones), rather than being copied as whole chunks by the writer.
         self.copy_messages = copy_messages
+        # What of the input the copy keeps: messages logged in `window` (None: all), on
+        # the topics `options.topics` names (None: all). The pass reads a little more:
+        # the scans just outside the window, for images at its ends.
+        self.window = window
+        self.keep = None if options.topics is None else frozenset(options.topics)
         self.max_sync_ns = int(options.max_sync_ms * 1e6)
         self.tree = TransformTree()
         # Calibrations paired as (model, the topic it came on).
@@ -149,7 +156,15 @@ class FusePass:
     def read_topics(self) -> Sequence[str] | None:
         """Return every topic when the pass copies the input message by message, else
         those it reads itself."""
-        return None if self.copy_messages else needed_topics(self.disc)
+        if not self.copy_messages:
+            return needed_topics(self.disc)
+        return None if self.keep is None else sorted({*needed_topics(self.disc), *self.keep})
+
+    def _kept(self, topic: str, log_time_ns: int) -> bool:
+        """Return whether an input message goes into the copy (see `window` and `keep`)."""
+        return (self.window is None or log_time_ns in self.window) and (
+            self.keep is None or topic in self.keep
+        )
 
     def decoded_topics(self) -> set[str]:
         """Return the topics whose messages `feed` wants decoded."""
@@ -161,12 +176,13 @@ class FusePass:
         """Take one input message; `decoded` is `decode(...)` of it (see decoded_topics)."""
         topic = channel.topic
         self._decided(self.pairing.advance(message.log_time))
-        if self.copy_messages:
+        if self.copy_messages and self._kept(topic, message.log_time):
             self.out.push(self._next_key(message.log_time), Copied.of(schema, channel, message))
         if topic == self.disc.lidar_topic:
             cloud = self._decoded(channel, decoded)
             if isinstance(cloud, PointCloud):
-                self.scan_count += 1
+                if self.window is None or message.log_time in self.window:
+                    self.scan_count += 1
                 self._decided(self.pairing.add_scan(cloud, cloud.timestamp_ns, message.log_time))
         elif topic in self.image_topics:
             cam = self.image_topics[topic]

@@ -8,7 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from ..anomaly import DEFAULT_CONTAMINATION, DEFAULT_DEVIATION, FEATURE_SETS
+from ..errors import UsageError
 from ..fusion.frame import RenderOptions
+from ..recording.window import check_time
 from ..recording.writer import COMPRESSIONS, Compression
 from ..validate import (
     check_anomaly,
@@ -43,6 +45,13 @@ class FuseOptions:
     deviation: float = DEFAULT_DEVIATION
     model: Path | None = None
     strict: bool = False
+    # The window of log time fused and copied (see mcapfuse.recording.window): RFC 3339
+    # times, or seconds from the recording's first message; None: from the first, to the last.
+    start: str | float | None = None
+    end: str | float | None = None
+    # The input topics the full copy keeps (None: all); the fused ones are chosen by
+    # lidar and cameras, whether they are kept or not.
+    topics: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         """Refuse a bad value (UsageError naming the option) before any file is opened."""
@@ -59,6 +68,16 @@ class FuseOptions:
         check_anomaly(seed=self.seed, contamination=self.contamination, deviation=self.deviation)
         if self.model is not None and not isinstance(self.model, str | os.PathLike):
             fail("--model", "None or the path of a model file", self.model)
+        check_time("--start", self.start)
+        check_time("--end", self.end)
+        check_topics("--topics", self.topics)
+        if self.topics is not None and self.sidecar:
+            raise UsageError("--topics chooses what the full copy keeps; --sidecar has no copy")
+
+    @property
+    def cut(self) -> bool:
+        """Whether the copy is a part of the input (a window or some topics), not all of it."""
+        return self.start is not None or self.end is not None or self.topics is not None
 
 
 @dataclass

@@ -10,7 +10,8 @@ the pass's watermark. The engine does the rest, the same for every pass:
   its summary;
 - `open_output`: the MCAP file, which starts as a verbatim copy of the input's chunks
   when the pass does not copy the messages itself;
-- `run`: read the messages in log-time order on a background thread (decoding those the
+- `run`: read the messages in log-time order (or those of a time window, with the state
+  in force at its start first: mcapfuse.recording.window) on a background thread (decoding those the
   pass wants there too, a few messages ahead), feed them to the pass with a progress
   bar, finish it, close it;
 - `finish_output`: the input's attachments and metadata when its messages were copied
@@ -35,6 +36,7 @@ from ..types import Calibration
 from .decode import decode_message
 from .read import messages_in_order, open_binary, prefetch, read_summary, resolve_input
 from .sink import Sink
+from .window import WindowRead, windowed_messages
 from .writer import Compression, McapOutput, check_output
 
 __all__ = [
@@ -120,11 +122,17 @@ def open_output(
 
 
 def _decode_in_order(
-    rec: Recording, topics: Sequence[str] | None, decode: set[str]
+    rec: Recording, topics: Sequence[str] | None, decode: set[str], window: WindowRead | None
 ) -> Iterator[tuple[Schema | None, Channel, Message, Any]]:
-    """Yield the messages of `topics` (None: all) in log-time order, with those of
-    `decode` decoded (None for the others; the RecordingError for a malformed one)."""
-    for schema, channel, message in messages_in_order(rec.file, rec.path, topics=topics):
+    """Yield the messages of `topics` (None: all) in log-time order (of `window` only, see
+    windowed_messages), with those of `decode` decoded (None for the others; the
+    RecordingError for a malformed one)."""
+    messages = (
+        messages_in_order(rec.file, rec.path, topics=topics)
+        if window is None
+        else windowed_messages(rec.file, rec.path, topics, window)
+    )
+    for schema, channel, message in messages:
         decoded: Any = None
         if channel.topic in decode:
             try:
@@ -147,15 +155,19 @@ def _message_count(summary: Summary, topics: Sequence[str] | None) -> int:
     )
 
 
-def run(rec: Recording, pass_: StreamingPass, *, desc: str) -> None:
-    """Feed `pass_` the messages it reads in log-time order, decoded ahead on a reading
-    thread, with a progress bar named `desc`; finish it; close it however it ends."""
+def run(
+    rec: Recording, pass_: StreamingPass, *, desc: str, window: WindowRead | None = None
+) -> None:
+    """Feed `pass_` the messages it reads in log-time order (those `window` reads, with
+    the state at its start first; None: all), decoded ahead on a reading thread, with a
+    progress bar named `desc`; finish it; close it however it ends."""
     try:
         topics = pass_.read_topics()
-        stream = _decode_in_order(rec, topics, pass_.decoded_topics())
+        stream = _decode_in_order(rec, topics, pass_.decoded_topics(), window)
+        total = _message_count(rec.summary, topics) if window is None else 0
         for schema, channel, message, decoded in progress(
             prefetch(stream, depth=PREFETCH_MESSAGES),
-            total=_message_count(rec.summary, topics) or None,
+            total=total or None,
             desc=desc,
             unit="msg",
         ):

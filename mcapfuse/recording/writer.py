@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import queue
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any, BinaryIO, Literal
 
@@ -221,6 +221,24 @@ class McapOutput(SinkContext, Sink):
         metadata: dict[str, str] | None,
         sequence: int,
     ) -> None:
+        channel_id = self._raw_channel(topic, message_encoding, schema, metadata)
+        self._writer.add_message(
+            channel_id=channel_id,
+            log_time=log_time_ns,
+            publish_time=publish_time_ns,
+            data=data,
+            sequence=sequence,
+        )
+
+    def _raw_channel(
+        self,
+        topic: str,
+        message_encoding: str,
+        schema: Schema | None,
+        metadata: dict[str, str] | None,
+    ) -> int:
+        """Return the channel of `topic` for messages of another file, registered (with
+        its schema) the first time."""
         key = schema.name if schema is not None else ""
 
         def make() -> tuple[int, None]:
@@ -241,14 +259,21 @@ class McapOutput(SinkContext, Sink):
             )
             return cid, None
 
-        channel_id = self._channel(topic, key, make)
-        self._writer.add_message(
-            channel_id=channel_id,
-            log_time=log_time_ns,
-            publish_time=publish_time_ns,
-            data=data,
-            sequence=sequence,
-        )
+        return self._channel(topic, key, make)
+
+    def declare_channels(self, summary: Summary, topics: Collection[str] | None = None) -> None:
+        """Register the channels of another file's `summary` (of `topics`; None: all), in
+        its order, so each is in this file's summary even if no message of it is copied."""
+
+        def register() -> None:
+            for channel in sorted(summary.channels.values(), key=lambda c: c.id):
+                if topics is None or channel.topic in topics:
+                    schema = summary.schemas.get(channel.schema_id)
+                    self._raw_channel(
+                        channel.topic, channel.message_encoding, schema, dict(channel.metadata)
+                    )
+
+        self._submit(register)
 
     def attach(
         self,
