@@ -10,8 +10,9 @@ before any file is opened)::
     summary = mcapfuse.fuse("drive.mcap", "fused.mcap", options)
     print(mcapfuse.report("fused.mcap").text)
 
-Commands: convert, fuse, degrade, report, train, evaluate, layout, serve, and the fleet
-functions fleet_fuse, fleet_convert, fleet_report (Dask is imported when a fleet runs).
+Commands: convert, fuse, rescore, degrade, report, train, evaluate, layout, serve, and
+the fleet functions fleet_fuse, fleet_convert, fleet_report, fleet_rescore (Dask is
+imported when a fleet runs).
 Every error on bad input is a McapfuseError. The names are imported on first use, so
 `import mcapfuse` stays cheap (no NumPy, OpenCV, scikit-learn or Dask).
 """
@@ -39,8 +40,15 @@ if TYPE_CHECKING:
     from .convert import ConvertOptions, convert
     from .degrade import DegradeOptions, degrade
     from .evaluate import EvaluateOptions, evaluate
-    from .fleet import ClusterOptions, FleetOptions, fleet_convert, fleet_fuse, fleet_report
-    from .fuse import FuseOptions, fuse
+    from .fleet import (
+        ClusterOptions,
+        FleetOptions,
+        fleet_convert,
+        fleet_fuse,
+        fleet_report,
+        fleet_rescore,
+    )
+    from .fuse import FuseOptions, fuse, rescore
     from .fusion.frame import RenderOptions
     from .layout import LayoutOptions
     from .layout import write_layout as layout
@@ -72,6 +80,8 @@ _LAZY: dict[str, tuple[str, str]] = {
     "fleet_fuse": (".fleet", "fleet_fuse"),
     "fleet_convert": (".fleet", "fleet_convert"),
     "fleet_report": (".fleet", "fleet_report"),
+    "fleet_rescore": (".fleet", "fleet_rescore"),
+    "rescore": (".fuse", "rescore"),
     "FleetOptions": (".fleet", "FleetOptions"),
     "ClusterOptions": (".fleet", "ClusterOptions"),
 }
@@ -101,9 +111,11 @@ __all__ = [
     "fleet_convert",
     "fleet_fuse",
     "fleet_report",
+    "fleet_rescore",
     "fuse",
     "layout",
     "report",
+    "rescore",
     "serve",
     "train",
 ]

@@ -409,6 +409,48 @@ def _cmd_fleet_convert(args: argparse.Namespace) -> int:
     return _batch_status(summary, "", args.quiet)
 
 
+def _cmd_rescore(args: argparse.Namespace) -> int:
+    from .fuse import rescore
+
+    summary = rescore(
+        args.input, args.output, model=args.model, strict=args.strict, force=args.force
+    )
+    if not args.quiet:
+        scored = ", ".join(
+            f"{camera}: {n} frames ({summary.anomalies[camera]} anomalous)"
+            for camera, n in summary.frames.items()
+        )
+        print(f"wrote {summary.output}: rescored {scored}")
+    return 0
+
+
+def _cmd_fleet_rescore(args: argparse.Namespace) -> int:
+    from .fleet import fleet_rescore
+
+    done, failed = fleet_rescore(args.dir, model=args.model, strict=args.strict)
+    if not args.quiet:
+        print(
+            f"fleet: rescored {len(done)} outputs, {len(failed)} failed; "
+            f"report {args.dir / 'fleet.html'}"
+        )
+    return 1 if failed else 0
+
+
+def _add_rescore_model(p: _Container) -> None:
+    """Add the model a rescore applies (rescore, fleet rescore)."""
+    p.add_argument(
+        "--model",
+        type=Path,
+        help="the model file (mcapfuse train) to score with (default: each file's own fit, "
+        "with the options it was fused with)",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse a model made with library versions that could give other trees",
+    )
+
+
 def _cmd_fleet_report(args: argparse.Namespace) -> int:
     from .fleet import fleet_report
 
@@ -453,6 +495,13 @@ def _add_fleet(sub: Any, common: argparse.ArgumentParser) -> None:
     _add_cluster(c)
     _add_conversion(c)
     c.set_defaults(run=_cmd_fleet_convert)
+
+    rs = fsub.add_parser(
+        "rescore", parents=[common], help="new verdicts for a fleet's outputs, in place"
+    )
+    rs.add_argument("dir", type=Path, help="a fleet's --out-dir")
+    _add_rescore_model(rs)
+    rs.set_defaults(run=_cmd_fleet_rescore)
 
     r = fsub.add_parser("report", parents=[common], help="rebuild a fleet's report")
     r.add_argument("dir", type=Path, help="a fleet's --out-dir")
@@ -672,6 +721,14 @@ def _parser() -> argparse.ArgumentParser:
         help="port for --live (default 8765, loopback)",
     )
     f.set_defaults(run=_cmd_fuse)
+
+    rs = sub.add_parser(
+        "rescore", parents=[common], help="new verdicts for a fused file, without fusing again"
+    )
+    rs.add_argument("input", type=Path, help="a fused .mcap file (full copy or sidecar)")
+    _add_output(rs, "the .mcap file to write")
+    _add_rescore_model(rs)
+    rs.set_defaults(run=_cmd_rescore)
 
     g = sub.add_parser("degrade", parents=[common], help="GCC-like degradations with ground truth")
     g.add_argument("input", type=Path, help="an MCAP recording (ours, ROS 2, Foxglove protobuf)")

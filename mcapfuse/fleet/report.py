@@ -210,7 +210,8 @@ def _worst_first(e: Entry) -> tuple[Any, ...]:
     )
 
 
-def _fused_outputs(out_dir: Path) -> list[Path]:
+def fused_outputs(out_dir: Path) -> list[Path]:
+    """Return the fused outputs of a fleet folder (not the hidden partial files)."""
     return sorted(p for p in out_dir.glob("*.mcap") if not p.name.startswith("."))
 
 
@@ -223,7 +224,7 @@ def write_report(
     previous fleet.json whose recording still has no output. With a Dask `client`, the
     outputs are read in its tasks.
     """
-    outputs = _fused_outputs(out_dir)
+    outputs = fused_outputs(out_dir)
     if failed is None:
         failed = _previous_failures(out_dir)
     failed = {n: e for n, e in failed.items() if not (out_dir / n).exists()}

@@ -48,6 +48,7 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
+from mcap.stream_reader import breakup_chunk
 from mcap.summary import Summary
 
 __all__ = ["ChunkedWriter"]
@@ -234,13 +235,23 @@ class ChunkedWriter:
 
     # -- another file's records, as they are
 
-    def copy_data_section(self, source: BinaryIO, summary: Summary) -> None:
-        """Append every data-section record of the MCAP file `source` unchanged.
+    def copy_data_section(
+        self,
+        source: BinaryIO,
+        summary: Summary,
+        *,
+        drop_channels: frozenset[int] = frozenset(),
+        keep_metadata: int | None = None,
+    ) -> None:
+        """Append every data-section record of the MCAP file `source` unchanged, but the
+        messages of `drop_channels` (ids) and the metadata records after the first
+        `keep_metadata` (None: all kept).
 
         Must come before this writer registers a schema or channel: the source's keep
         their ids (from `summary`, the source's summary section), and this writer's
         own take the next ones. Statistics add up the source's (`summary.statistics`,
-        required) and this writer's.
+        required) and this writer's. A chunk without a message to drop is copied as it
+        is; one with some has its other records re-written into this writer's chunks.
         """
         if self._schemas or self._channels:
             raise ValueError("copy_data_section must come before any schema or channel")
@@ -253,14 +264,31 @@ class ChunkedWriter:
         s = self._stats
         s.schema_count += len(summary.schemas)
         s.channel_count += len(summary.channels)
+        dropped = 0
         for channel_id, count in stats.channel_message_counts.items():
-            s.channel_message_counts[channel_id] += count
+            if channel_id in drop_channels:
+                dropped += count
+            else:
+                s.channel_message_counts[channel_id] += count
+        s.message_count += stats.message_count - dropped
         if stats.message_count:
             self._count_times(stats.message_start_time, stats.message_end_time)
-        s.message_count += stats.message_count
+        mixed = {  # offsets of the chunks that hold messages to drop
+            c.chunk_start_offset
+            for c in summary.chunk_indexes
+            if drop_channels & set(c.message_index_offsets)
+        }
         chunk: ChunkIndex | None = None
+        rewritten = False  # the last chunk was re-written: its message indexes are not copied
+        metadata_seen = 0
         for opcode, start, length in _data_records(source):
-            if opcode == Opcode.CHUNK:
+            if opcode == Opcode.CHUNK and start in mixed:
+                chunk, rewritten = None, True
+                self._rewrite_chunk(source, start, length, drop_channels)
+            elif opcode == Opcode.MESSAGE_INDEX and rewritten:
+                continue
+            elif opcode == Opcode.CHUNK:
+                rewritten = False
                 self._finish_chunk()  # a chunk's message indexes come right after it
                 head = _chunk_head(source, start)
                 chunk = ChunkIndex(
@@ -284,22 +312,41 @@ class ChunkedWriter:
                 chunk.message_index_length += length
                 self._copy(source, start, length)
             elif opcode in (Opcode.ATTACHMENT, Opcode.METADATA, Opcode.MESSAGE):
-                chunk = None
+                chunk, rewritten = None, False
                 source.seek(start + 9)
                 body = ReadDataStream(io.BytesIO(source.read(length - 9)))
                 if opcode == Opcode.ATTACHMENT:
                     self._add_attachment(Attachment.read(body))
                 elif opcode == Opcode.METADATA:
-                    self._add_metadata(Metadata.read(body))
+                    metadata_seen += 1
+                    if keep_metadata is None or metadata_seen <= keep_metadata:
+                        self._add_metadata(Metadata.read(body))
                 else:
                     # A message outside any chunk (an unchunked file) is in no chunk
                     # index, so no indexed reader would find it: it goes into a chunk
                     # of this writer's (counted above, with the source's statistics).
-                    self._chunk_message(Message.read(body, length - 9))
+                    message = Message.read(body, length - 9)
+                    if message.channel_id not in drop_channels:
+                        self._chunk_message(message)
             else:  # schemas and channels (in the summary too)
-                chunk = None
+                chunk, rewritten = None, False
                 self._copy(source, start, length)
         self._finish_chunk()
+
+    def _rewrite_chunk(
+        self, source: BinaryIO, start: int, length: int, drop_channels: frozenset[int]
+    ) -> None:
+        """Add the records of the chunk at `start` to this writer's chunks, but the
+        messages of `drop_channels`: its schemas and channels (so a streaming reader
+        still meets them before their messages) and its other messages, counted already."""
+        source.seek(start + 9)
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(source.read(length - 9))))
+        for record in breakup_chunk(chunk, validate_crc=True):
+            if isinstance(record, Message):
+                if record.channel_id not in drop_channels:
+                    self._chunk_message(record)
+            elif isinstance(record, Schema | Channel):
+                record.write(self._chunk.records)
 
     # -- the end
 

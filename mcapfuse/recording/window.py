@@ -150,15 +150,15 @@ def resolve_window(
         first if start is None else _time_ns(start, first),
         last if end is None else _time_ns(end, first),
     )
-    if window.start_ns > window.end_ns:
-        raise UsageError(
-            f"{path}: --start {start} ({_iso(window.start_ns)}) comes after --end {end} "
-            f"({_iso(window.end_ns)})"
-        )
     if window.end_ns < first or window.start_ns > last:
         raise UsageError(
             f"{path}: the window {_iso(window.start_ns)} to {_iso(window.end_ns)} is outside "
             f"the recording ({_iso(first)} to {_iso(last)}, {(last - first) / 1e9:.3f} s)"
+        )
+    if window.start_ns > window.end_ns:
+        raise UsageError(
+            f"{path}: --start {start} ({_iso(window.start_ns)}) comes after --end {end} "
+            f"({_iso(window.end_ns)})"
         )
     return window
 

@@ -289,17 +289,30 @@ class McapOutput(SinkContext, Sink):
             lambda: self._writer.add_attachment(create_time_ns, log_time_ns, name, media_type, data)
         )
 
-    def copy_recording(self, path: Path, summary: Summary) -> None:
-        """Copy the whole MCAP file at `path` as it is: chunks, indexes, attachments, metadata.
+    def copy_recording(
+        self,
+        path: Path,
+        summary: Summary,
+        *,
+        drop_topics: Collection[str] = (),
+        keep_metadata: int | None = None,
+    ) -> None:
+        """Copy the whole MCAP file at `path` as it is: chunks, indexes, attachments, metadata;
+        but the messages of `drop_topics` (their channels stay: a write on one of those
+        topics goes on to it) and the metadata records after the first `keep_metadata`.
 
         `summary` is the file's summary section (with its statistics). Must come before
         any write: the file's schema and channel ids are kept, this output's own channels
         come after them. The file is read (in the writer thread) through its own handle.
+        Chunks holding messages to drop are re-written, the others copied as they are.
         """
+        drop_ids = frozenset(c.id for c in summary.channels.values() if c.topic in drop_topics)
 
         def copy() -> None:
             with open(path, "rb") as src:
-                self._writer.copy_data_section(src, summary)  # refuses to come after a write
+                self._writer.copy_data_section(  # refuses to come after a write
+                    src, summary, drop_channels=drop_ids, keep_metadata=keep_metadata
+                )
             # The copy's topics are taken: a write on one of them with another type fails.
             for channel in summary.channels.values():
                 schema = summary.schemas.get(channel.schema_id)
