@@ -27,7 +27,13 @@ from ..recording.discover import Discovery, discover
 from ..recording.pipeline import finish_output, open_output, open_recording, run
 from ..recording.read import open_binary, read_summary, resolve_input
 from ..recording.sink import Sink, Tee
-from ..recording.window import TimeWindow, WindowRead, is_latched, resolve_window
+from ..recording.window import (
+    TimeWindow,
+    WindowRead,
+    is_latched,
+    messages_before,
+    resolve_window,
+)
 from .contract import EVENTS_TOPIC, OUTPUT_TYPES, ZSTD_LEVEL, output_topics
 from .fusepass import FusePass
 from .results import FuseOptions, FuseSummary
@@ -107,6 +113,11 @@ def fuse(
                 load_model=not defer_scores,
                 window=window,
             )
+            if window is not None:  # frame indexes count on from the images before it
+                for cam in disc.cameras:
+                    fuser.frame_counter[cam.name] = messages_before(
+                        rec.file, rec.path, rec.summary, cam.image_topic, window.start_ns
+                    )
             if fuser.frames.parallel:
                 # The main process mostly waits for the workers: it has time for the
                 # anomaly model's import now (with no pool, the import would slow the

@@ -126,6 +126,8 @@ class FusePass:
         self.fused_calibrations = {
             c.calibration_topic for c in disc.cameras if c.calibration_topic is not None
         }
+        # Each camera's next image index on its topic (from the window's start: see
+        # `start_frames`).
         self.frame_counter = {c.name: 0 for c in disc.cameras}
         self.previous_coverage: dict[str, float] = {}
         self.fused: dict[str, list[FusedFrame]] = {c.name: [] for c in disc.cameras}

@@ -176,6 +176,9 @@ class ChunkedWriter:
         if not compress:
             self._precompressed.add(channel.id)
         self._stats.channel_count += 1
+        # Counted from 0, so a channel that gets no message says so in the statistics
+        # (a window's copy declares every input channel).
+        self._stats.channel_message_counts[channel.id] += 0
         channel.write(self._chunk.records)
         return int(channel.id)
 

@@ -18,6 +18,7 @@ A window is a span of log time, both ends included, as `mcap filter` cuts. Readi
 from __future__ import annotations
 
 import re
+import struct
 from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
@@ -38,6 +39,7 @@ __all__ = [
     "WindowRead",
     "check_time",
     "is_latched",
+    "messages_before",
     "recording_span",
     "resolve_window",
     "windowed_messages",
@@ -207,6 +209,35 @@ def _state_at_start(f: BinaryIO, path: Path, read: WindowRead) -> list[Message3]
                 last[(channel.topic, tf.child_frame_id)] = (n, item)
     kept = sorted({n: item for n, item in last.values()}.items())
     return [(s, c, replace(m, log_time=start)) for _, (s, c, m) in kept]
+
+
+def messages_before(f: BinaryIO, path: Path, summary: Summary, topic: str, start_ns: int) -> int:
+    """Return how many messages of `topic` were logged before `start_ns`, from the
+    message index records of the chunks (small; no chunk is decompressed), or by
+    reading the messages when the file has no chunk index."""
+    ids = {c.id for c in summary.channels.values() if c.topic == topic}
+    if not summary.chunk_indexes:
+        return sum(1 for _ in messages_in_order(f, path, topics=[topic], end_ns=start_ns - 1))
+    count = 0
+    for chunk in summary.chunk_indexes:
+        if chunk.message_start_time >= start_ns:
+            continue
+        for channel_id, offset in chunk.message_index_offsets.items():
+            if channel_id not in ids:
+                continue
+            f.seek(offset + 9 + 2)  # opcode, record length, channel id
+            (length,) = struct.unpack("<I", f.read(4))
+            if chunk.message_end_time < start_ns:  # every entry: (log time, offset) u64 pairs
+                count += length // 16
+                continue
+            entries = f.read(length)
+            count += sum(1 for i in range(0, length, 16) if _u64(entries, i) < start_ns)
+    f.seek(0)
+    return count
+
+
+def _u64(data: bytes, at: int) -> int:
+    return int(struct.unpack_from("<Q", data, at)[0])
 
 
 def windowed_messages(
