@@ -210,3 +210,14 @@ def test_options_refuse_bad_times() -> None:
     with pytest.raises(UsageError, match="--topics"):
         FuseOptions(topics=("/a",), sidecar=True)
     check_time("--end", 1.5)
+
+
+def test_fleet_fuse_takes_the_window_options(
+    clean_0052: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    argv = ["fleet", "fuse", str(clean_0052), "--out-dir", str(out), "--start", "noon"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("mcapfuse: error: --start: expected an RFC 3339 time"), err
+    assert not out.exists()

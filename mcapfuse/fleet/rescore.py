@@ -1,6 +1,6 @@
 """`mcapfuse fleet rescore`: every fused output of a fleet rescored in place, then its report.
 
-Rescoring reads only the stored metrics and copies the rest (mcapfuse.fuse.rescore), a
+Rescoring reads only the stored metrics and copies the rest (mcapfuse.fuse.rescoring), a
 few percent of a fuse, so it runs in this process, one output after the other, with no
 cluster. Each output's mcapfuse.fleet record is kept as it was.
 """
@@ -11,7 +11,7 @@ from pathlib import Path
 
 from ..console import warn
 from ..errors import McapfuseError, UsageError
-from ..fuse.rescore import RescoreSummary, rescore_in_place
+from ..fuse.rescoring import RescoreSummary, rescore_in_place
 from .report import fused_outputs, write_report
 
 __all__ = ["fleet_rescore"]

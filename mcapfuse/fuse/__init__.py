@@ -5,7 +5,7 @@ for the modules that read one; `results` the options and what a pass reports; `p
 the worker processes and the shared memory frames go through; `fusepass` the streaming
 pass (pairing, frames, drift window, metrics messages) on the engine of
 mcapfuse.recording.pipeline; `scoring` the anomaly verdicts; `command` `fuse` itself;
-`rescore` new verdicts for a fused file from its stored metrics.
+`rescoring` new verdicts for a fused file from its stored metrics.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from __future__ import annotations
 from . import contract
 from .command import fuse, list_channels
 from .contract import *  # noqa: F403 - the contract is public as a whole
-from .rescore import RescoreSummary, rescore, rescore_in_place
+from .rescoring import RescoreSummary, rescore, rescore_in_place
 from .results import CameraSummary, FusedFrame, FuseOptions, FuseSummary, Unscored
 from .scoring import write_scores
 
