@@ -273,9 +273,9 @@ class ChunkedWriter:
                 dropped += count
             else:
                 s.channel_message_counts[channel_id] += count
-        s.message_count += stats.message_count - dropped
-        if stats.message_count:
+        if stats.message_count > dropped:  # before counting them: the first times set the span
             self._count_times(stats.message_start_time, stats.message_end_time)
+        s.message_count += stats.message_count - dropped
         mixed = {  # offsets of the chunks that hold messages to drop
             c.chunk_start_offset
             for c in summary.chunk_indexes
