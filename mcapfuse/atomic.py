@@ -5,6 +5,9 @@ go to a file of a unique name (mkstemp) in the target's folder, are flushed and
 fsynced, and the file is renamed onto the target (atomic on one file system); the
 folder is fsynced so the rename survives a crash. On any failure, before or during the
 rename, the temporary file is removed and the target is left as it was.
+
+A URL (mcapfuse.storage.Url) is written the same way for its readers: `staged` gives
+a storage.Upload, which writes to a local temporary file and uploads it whole.
 """
 
 from __future__ import annotations
@@ -17,7 +20,9 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO
 
-__all__ = ["AtomicFile", "atomic_output", "save_figure", "write_atomic"]
+from .storage import Location, Upload
+
+__all__ = ["AtomicFile", "atomic_output", "save_figure", "staged", "write_atomic"]
 
 # Permission bits of a finished output: what open() would give under the usual umask
 # (mkstemp's own are 0600, for a file nobody else should read while it is written).
@@ -72,23 +77,31 @@ class AtomicFile:
             self.abort()
 
 
+def staged(path: Location) -> AtomicFile | Upload:
+    """Return the file that becomes `path` on commit: an AtomicFile beside a local
+    path, a storage.Upload for a URL."""
+    if isinstance(path, Path):
+        return AtomicFile(path)
+    return Upload(path)
+
+
 @contextlib.contextmanager
-def atomic_output(path: Path) -> Iterator[BinaryIO]:
-    """Yield a binary file that becomes `path` when the block completes (see AtomicFile)."""
-    with AtomicFile(path) as f:
+def atomic_output(path: Location) -> Iterator[BinaryIO]:
+    """Yield a binary file that becomes `path` when the block completes (see `staged`)."""
+    with staged(path) as f:
         yield f
 
 
-def write_atomic(path: Path, data: bytes | str) -> None:
+def write_atomic(path: Location, data: bytes | str) -> None:
     """Write `data` (text is encoded as UTF-8) to `path` atomically."""
     with atomic_output(path) as f:
         f.write(data.encode("utf-8") if isinstance(data, str) else data)
 
 
-def save_figure(figure: Any, path: Path) -> None:
+def save_figure(figure: Any, path: Location) -> None:
     """Save a matplotlib figure to `path` atomically, in the format its suffix names
     (PNG when it has none), deterministically (no software stamp, 110 dpi)."""
-    fmt = Path(path).suffix.lstrip(".").lower() or "png"
+    fmt = path.suffix.lstrip(".").lower() or "png"
     with atomic_output(path) as f:
         figure.savefig(f, format=fmt, dpi=110, metadata={"Software": None})
 

@@ -44,6 +44,7 @@ from .fusion.frame import (
 from .kitti import FORMATS
 from .live.server import PROTOCOLS
 from .recording.writer import Compression, check_output
+from .storage import location
 from .validate import check_contamination, check_frames, check_int
 
 if TYPE_CHECKING:
@@ -312,7 +313,7 @@ def _add_output(
     p: _Container, what: str, *, required: bool = True, default: Path | None = None
 ) -> None:
     """Add -o/--output (`what` it is) and --force."""
-    p.add_argument("-o", "--output", type=Path, required=required, default=default, help=what)
+    p.add_argument("-o", "--output", type=location, required=required, default=default, help=what)
     _add_force(p)
 
 
@@ -348,7 +349,9 @@ def _add_conversion(p: _Container) -> None:
 
 def _add_cluster(p: _Container) -> None:
     """Add where a fleet's tasks run and where its outputs go (fleet fuse, fleet convert)."""
-    p.add_argument("--out-dir", type=Path, required=True, metavar="DIR", help="outputs go here")
+    p.add_argument(
+        "--out-dir", type=location, required=True, metavar="DIR", help="outputs go here (or a URL)"
+    )
     g = p.add_argument_group("Dask cluster")
     where = g.add_mutually_exclusive_group()
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a running scheduler")
@@ -440,7 +443,7 @@ def _add_rescore_model(p: _Container) -> None:
     """Add the model a rescore applies (rescore, fleet rescore)."""
     p.add_argument(
         "--model",
-        type=Path,
+        type=location,
         help="the model file (mcapfuse train) to score with (default: each file's own fit, "
         "with the options it was fused with)",
     )
@@ -499,12 +502,12 @@ def _add_fleet(sub: Any, common: argparse.ArgumentParser) -> None:
     rs = fsub.add_parser(
         "rescore", parents=[common], help="new verdicts for a fleet's outputs, in place"
     )
-    rs.add_argument("dir", type=Path, help="a fleet's --out-dir")
+    rs.add_argument("dir", type=location, help="a fleet's --out-dir (a folder or a URL)")
     _add_rescore_model(rs)
     rs.set_defaults(run=_cmd_fleet_rescore)
 
     r = fsub.add_parser("report", parents=[common], help="rebuild a fleet's report")
-    r.add_argument("dir", type=Path, help="a fleet's --out-dir")
+    r.add_argument("dir", type=location, help="a fleet's --out-dir (a folder or a URL)")
     r.set_defaults(run=_cmd_fleet_report)
 
 
@@ -632,7 +635,7 @@ def _add_anomaly(p: _Container, *, features: bool = True, model: bool = True) ->
     if model:
         g.add_argument(
             "--model",
-            type=Path,
+            type=location,
             help="score with this model file (mcapfuse train) instead of fitting",
         )
         g.add_argument(
@@ -698,7 +701,9 @@ def _parser() -> argparse.ArgumentParser:
     c.set_defaults(run=_cmd_convert)
 
     f = sub.add_parser("fuse", parents=[common], help="project LiDAR into the cameras, measure")
-    f.add_argument("input", type=Path, help="an MCAP recording (ours, ROS 2, Foxglove protobuf)")
+    f.add_argument(
+        "input", type=location, help="an MCAP recording (ours, ROS 2, Foxglove protobuf), or a URL"
+    )
     _add_output(f, "the .mcap file to write", required=False)
     f.add_argument("--list", action="store_true", help="print the channels found and exit")
     _add_discovery(f)
@@ -707,7 +712,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_window(f)
     _add_rendering(f)
     _add_anomaly(f)
-    f.add_argument("--layout", type=Path, metavar="JSON", help="also write a layout for -o")
+    f.add_argument("--layout", type=location, metavar="JSON", help="also write a layout for -o")
     f.add_argument(
         "--live",
         action="store_true",
@@ -725,7 +730,9 @@ def _parser() -> argparse.ArgumentParser:
     rs = sub.add_parser(
         "rescore", parents=[common], help="new verdicts for a fused file, without fusing again"
     )
-    rs.add_argument("input", type=Path, help="a fused .mcap file (full copy or sidecar)")
+    rs.add_argument(
+        "input", type=location, help="a fused .mcap file (full copy or sidecar), or a URL"
+    )
     _add_output(rs, "the .mcap file to write")
     _add_rescore_model(rs)
     rs.set_defaults(run=_cmd_rescore)
@@ -762,11 +769,13 @@ def _parser() -> argparse.ArgumentParser:
     g.set_defaults(run=_cmd_degrade)
 
     r = sub.add_parser("report", parents=[common], help="summary tables of a fused file")
-    r.add_argument("input", type=Path, help="a fused .mcap file")
+    r.add_argument("input", type=location, help="a fused .mcap file (or a URL)")
     r.add_argument("--json", action="store_true", help="print the tables as JSON")
-    r.add_argument("--csv", type=Path, metavar="FILE", help="one row per frame ('-' for stdout)")
     r.add_argument(
-        "--plot", type=Path, metavar="PNG", help="coverage and anomaly score over frames"
+        "--csv", type=location, metavar="FILE", help="one row per frame ('-' for stdout)"
+    )
+    r.add_argument(
+        "--plot", type=location, metavar="PNG", help="coverage and anomaly score over frames"
     )
     r.set_defaults(run=_cmd_report)
 
@@ -783,13 +792,15 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser(
         "train", parents=[common], help="fit an anomaly model on clean fused recordings"
     )
-    t.add_argument("inputs", type=Path, nargs="+", help="fused .mcap files of clean drives")
+    t.add_argument(
+        "inputs", type=location, nargs="+", help="fused .mcap files of clean drives (or URLs)"
+    )
     _add_output(t, "the model file to write")
     _add_anomaly(t, model=False)
     t.set_defaults(run=_cmd_train)
 
     lo = sub.add_parser("layout", parents=[common], help="a Foxglove layout for a fused file")
-    lo.add_argument("input", type=Path, help="a fused .mcap file")
+    lo.add_argument("input", type=location, help="a fused .mcap file")
     _add_output(lo, "the layout .json to write")
     lo.set_defaults(run=_cmd_layout)
 

@@ -8,6 +8,7 @@ __all__ = [
     "McapfuseError",
     "ModelError",
     "RecordingError",
+    "StorageError",
     "UsageError",
 ]
 
@@ -34,3 +35,8 @@ class RecordingError(McapfuseError):
 
 class ModelError(McapfuseError):
     """An anomaly model file is missing, truncated, or does not fit the recording."""
+
+
+class StorageError(McapfuseError):
+    """A URL cannot be read or written: missing bucket or key, access denied, an
+    endpoint that does not answer, or a storage library that is not installed."""

@@ -29,7 +29,6 @@ import hashlib
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, BinaryIO
 
 from mcap.reader import make_reader
@@ -42,6 +41,7 @@ from .recording.decode import decode_message, kind_of
 from .recording.discover import camera_name, match_calibration
 from .recording.read import open_binary, read_summary, resolve_input
 from .recording.writer import check_output
+from .storage import Location, location
 from .types import Calibration
 from .validate import check_flag
 
@@ -94,7 +94,7 @@ class _Recording:
         return [t for t, s in self.schemas.items() if kind_of(s) == kind]
 
 
-def _read(path: Path) -> _Recording:
+def _read(path: Location) -> _Recording:
     path = resolve_input(path)
     with open_binary(path) as f:
         summary = read_summary(f, path)
@@ -265,7 +265,7 @@ def _plot_config(spec: PlotSpec, rec: _Recording) -> dict[str, Any] | None:
     return _titled(config, spec.title)
 
 
-def build_layout(path: Path) -> dict[str, Any]:
+def build_layout(path: Location) -> dict[str, Any]:
     """Return a Foxglove layout (Studio / Lichtblick import format) for a fused recording.
 
     Per fused camera C, one above the other: the camera image with its calibration and one
@@ -278,7 +278,7 @@ def build_layout(path: Path) -> dict[str, Any]:
     Plot panel per entry of PLOTS, a Log panel on `/fusion/events`. Raises RecordingError
     when the file is not a readable indexed MCAP file or holds no fused channels.
     """
-    rec = _read(Path(path))
+    rec = _read(location(path))
     config: dict[str, dict[str, Any]] = {}
 
     def add(panel_type: str, role: str, key: str, panel: dict[str, Any]) -> str:
@@ -411,12 +411,14 @@ class LayoutOptions:
         check_flag("--force", self.force)
 
 
-def write_layout(fused: Path, out: Path, options: LayoutOptions = LayoutOptions()) -> Path:
+def write_layout(
+    fused: Location | str, out: Location | str, options: LayoutOptions = LayoutOptions()
+) -> Location:
     """Write build_layout(fused) to `out` as JSON (temporary file beside it, then renamed).
 
     Raises UsageError for an existing output without force, RecordingError for a bad input.
     """
-    fused, out = Path(fused), Path(out)
+    fused, out = location(fused), location(out)
     check_output(out, force=options.force, inputs=(fused,))
     text = json.dumps(build_layout(fused), indent=2, sort_keys=True) + "\n"
     write_atomic(out, text)

@@ -20,6 +20,7 @@ import numpy as np
 
 from .atomic import save_figure, write_atomic
 from .errors import RecordingError
+from .storage import Location, Url, location
 from .validate import check_flag, fail
 
 __all__ = [
@@ -210,7 +211,7 @@ class FusedRecording:
 _ROW_SCHEMAS = ("mcapfuse.FusionMetrics", "mcapfuse.AnomalyScore")
 
 
-def read_fused(path: Path) -> FusedRecording:
+def read_fused(path: Location | str) -> FusedRecording:
     """Read the metrics, anomaly and ground-truth channels of a fused file in one pass.
 
     Only those channels are decoded (the images and scans beside them are not). Raises
@@ -221,7 +222,7 @@ def read_fused(path: Path) -> FusedRecording:
     from .messages import GROUND_TRUTH_TOPIC
     from .recording.read import messages_in_order, open_binary, read_summary, resolve_input
 
-    path = resolve_input(Path(path))
+    path = resolve_input(location(path))
     cams: dict[str, CameraFrames] = {}
     labels: dict[int, dict[str, float]] = {}
     factory = DecoderFactory()
@@ -382,7 +383,7 @@ def write_csv(cameras: Sequence[CameraFrames]) -> str:
     return buf.getvalue()
 
 
-def write_plot(cameras: Sequence[CameraFrames], summary: Summary, path: Path) -> None:
+def write_plot(cameras: Sequence[CameraFrames], summary: Summary, path: Location) -> None:
     """Plot coverage across frames with its mean and mu - 2 sigma line, anomalies marked,
     and the anomaly score below (the paper's Figure 5), one column per camera."""
     import matplotlib
@@ -455,18 +456,21 @@ class ReportOptions:
     format its suffix names)."""
 
     json: bool = False
-    csv: Path | None = None
-    plot: Path | None = None
+    csv: Location | None = None
+    plot: Location | None = None
 
     def __post_init__(self) -> None:
         """Refuse a bad value (UsageError naming the option) before any file is opened."""
         check_flag("--json", self.json)
         for name, value in (("--csv", self.csv), ("--plot", self.plot)):
-            if value is not None and not (isinstance(value, str | os.PathLike) and str(value)):
-                fail(name, "None or a file path", value)
-        if self.plot is not None and Path(self.plot) == STDOUT:
+            if value is not None and not (
+                isinstance(value, str | os.PathLike | Url) and str(value)
+            ):
+                fail(name, "None or a file path or URL", value)
+        plot = None if self.plot is None else location(self.plot)
+        if plot == STDOUT:
             fail("--plot", "an image file path (not '-')", str(self.plot))
-        if self.plot is not None and self.csv is not None and Path(self.plot) == Path(self.csv):
+        if plot is not None and self.csv is not None and plot == location(self.csv):
             fail("--csv, --plot", "two different files", str(self.plot))
 
 
@@ -480,19 +484,19 @@ class Report:
     csv: str | None
 
 
-def report(path: Path, options: ReportOptions = ReportOptions()) -> Report:
+def report(path: Location | str, options: ReportOptions = ReportOptions()) -> Report:
     """Read the fused file `path` and return its report; write the CSV and plot asked for.
 
     Raises RecordingError when `path` is not a fused file; nothing is written then.
     """
-    cameras = read_fused(Path(path)).cameras
+    cameras = read_fused(path).cameras
     summary = summarise(cameras)
     text = report_json(summary) if options.json else format_tables(summary)
     rows = None
     if options.csv is not None:
         rows = write_csv(cameras)
-        if Path(options.csv) != STDOUT:
-            write_atomic(Path(options.csv), rows)
+        if location(options.csv) != STDOUT:
+            write_atomic(location(options.csv), rows)
     if options.plot is not None:
-        write_plot(cameras, summary, Path(options.plot))
+        write_plot(cameras, summary, location(options.plot))
     return Report(summary, text, rows)

@@ -25,6 +25,7 @@ from .errors import UsageError
 from .recording.writer import check_output
 from .reference import DriveSummary, allocate, pooled, sample_indices, summarise
 from .report import CameraFrames, read_fused
+from .storage import Location, Url, location
 from .validate import check_anomaly, check_choice, check_flag, fail
 
 __all__ = [
@@ -221,21 +222,22 @@ def _fit_camera(
 
 
 def train(
-    inputs: Sequence[Path], out: Path, options: TrainOptions = TrainOptions()
+    inputs: Sequence[Location | str], out: Location | str, options: TrainOptions = TrainOptions()
 ) -> CameraModels:
     """Fit a normal per camera on every fused camera of every input; write them to `out`.
 
     Raises UsageError for no input or an existing `out` without force, RecordingError
     for an input that is not a fused file; nothing is written then.
     """
-    out = Path(out)
-    if isinstance(inputs, str | Path) or not inputs:
+    if isinstance(inputs, str | Path | Url) or not inputs:
         fail("inputs", "a non-empty sequence of fused .mcap files", inputs)
-    check_output(out, force=options.force, inputs=tuple(Path(p) for p in inputs))
+    out = location(out)
+    paths = [location(p) for p in inputs]
+    check_output(out, force=options.force, inputs=tuple(paths))
     tables = [
         t
-        for path in inputs
-        for t in camera_tables(Path(path).name, read_fused(path).cameras, options.features)
+        for path in paths
+        for t in camera_tables(path.name, read_fused(path).cameras, options.features)
     ]
     model = fit_reference(
         tables,

@@ -8,7 +8,6 @@ import math
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,6 +15,7 @@ import numpy.typing as npt
 
 from ..errors import ModelError, UsageError
 from ..reference import robust_scale
+from ..storage import Location
 
 __all__ = [
     "DEFAULT_CONTAMINATION",
@@ -212,7 +212,7 @@ class CameraModels:
         """Return the rule of the verdict, "deviation" or "contamination"."""
         return self.first.rule
 
-    def normal(self, camera: str, path: Path) -> AnomalyModel:
+    def normal(self, camera: str, path: Location) -> AnomalyModel:
         """Return the normal of `camera`; raise ModelError naming the model's cameras."""
         if camera not in self.normals:
             raise ModelError(

@@ -8,7 +8,6 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,7 +15,8 @@ import numpy.typing as npt
 
 from ..atomic import write_atomic
 from ..console import warn
-from ..errors import ModelError
+from ..errors import ModelError, StorageError
+from ..storage import Location, location
 from .model import (
     DEFAULT_DEVIATION,
     MAX_SEED,
@@ -56,7 +56,7 @@ def _versions() -> dict[str, str]:
     return {"mcapfuse": __version__, "scikit-learn": sklearn.__version__, "numpy": np.__version__}
 
 
-def save_model(models: CameraModels, path: Path) -> None:
+def save_model(models: CameraModels, path: Location) -> None:
     """Write a model file (JSON) atomically: the shared parameters, then per camera
     its normal's median, scale, reference median and forest rows."""
     first = models.first
@@ -96,7 +96,9 @@ def _blob(rows: npt.NDArray[np.float64]) -> dict[str, Any]:
     }
 
 
-def _from_blob(doc: dict[str, Any], key: str, path: Path, where: str) -> npt.NDArray[np.float64]:
+def _from_blob(
+    doc: dict[str, Any], key: str, path: Location, where: str
+) -> npt.NDArray[np.float64]:
     """Return a version 4 blob's table (rows, columns); raise ModelError for a blob of
     another dtype, a bad shape, corrupt base64 or a length other than the shape's.
 
@@ -123,7 +125,7 @@ def _from_blob(doc: dict[str, Any], key: str, path: Path, where: str) -> npt.NDA
 
 
 def _numbers(
-    doc: dict[str, Any], key: str, n: int | None, path: Path, where: str = ""
+    doc: dict[str, Any], key: str, n: int | None, path: Location, where: str = ""
 ) -> npt.NDArray[np.float64]:
     try:
         arr = np.asarray(doc[key], dtype=np.float64)
@@ -138,12 +140,14 @@ def _numbers(
     return arr
 
 
-def _read_doc(path: Path) -> dict[str, Any]:
+def _read_doc(path: Location) -> dict[str, Any]:
     """Return a model file's JSON object of the right format and version."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = location(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ModelError(f"model file {path} does not exist") from None
+    except StorageError as err:
+        raise ModelError(f"cannot read model file: {err}") from err
     except (OSError, UnicodeDecodeError) as err:
         raise ModelError(f"cannot read model file {path}: {err}") from err
     try:
@@ -166,7 +170,7 @@ def _read_doc(path: Path) -> dict[str, Any]:
     return doc
 
 
-def load_model(path: Path, *, strict: bool = False) -> CameraModels:
+def load_model(path: Location, *, strict: bool = False) -> CameraModels:
     """Read a model file; raise ModelError saying what is wrong with a bad one.
 
     Stored parameters out of their range are refused, and so is a camera entry that
@@ -218,7 +222,7 @@ def load_model(path: Path, *, strict: bool = False) -> CameraModels:
 
 
 def _camera_normal(
-    entry: object, camera: str, base: AnomalyModel, path: Path, *, blob: bool
+    entry: object, camera: str, base: AnomalyModel, path: Location, *, blob: bool
 ) -> AnomalyModel:
     """Return one camera's normal from its model file entry, checked against `base`'s
     features; `blob`: its training rows are a blob (version 4), else nested lists."""
@@ -262,11 +266,11 @@ def _is_whole(value: object) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
-def _out_of_range(path: Path, key: str, value: object, expected: str) -> None:
+def _out_of_range(path: Location, key: str, value: object, expected: str) -> None:
     raise ModelError(f"{path}: stored {key} {value!r} is out of range (expected {expected})")
 
 
-def check_versions(stored: object, path: Path, *, strict: bool = False) -> None:
+def check_versions(stored: object, path: Location, *, strict: bool = False) -> None:
     """Warn (raise ModelError when `strict`) when the libraries could build other trees.
 
     The trees depend on scikit-learn's IsolationForest, which may change in any release,
@@ -295,7 +299,7 @@ def check_versions(stored: object, path: Path, *, strict: bool = False) -> None:
     warn(text)
 
 
-def check_features(model: CameraModels, available: Sequence[str], model_path: Path) -> None:
+def check_features(model: CameraModels, available: Sequence[str], model_path: Location) -> None:
     """Raise ModelError when the per-frame metrics lack a feature the model needs."""
     base = {f[2:] if f.startswith("d_") else f for f in model.features}
     missing = sorted(base - set(available))

@@ -18,6 +18,7 @@ from ..errors import RecordingError, UsageError
 from ..recording.decode import decoder_for, kind_of
 from ..recording.discover import match_calibration
 from ..recording.writer import COMPRESSIONS, Compression
+from ..storage import Location
 from ..validate import (
     check_choice,
     check_flag,
@@ -133,7 +134,7 @@ class Channels:
 
 
 def select(
-    summary: Summary, path: Path, options: DegradeOptions, specs: Sequence[ConditionSpec]
+    summary: Summary, path: Location, options: DegradeOptions, specs: Sequence[ConditionSpec]
 ) -> Channels:
     """Choose the LiDAR, cameras, transforms and frame clock from the summary alone."""
     stats = summary.statistics

@@ -32,6 +32,7 @@ from ..console import warn
 from ..errors import UsageError
 from ..messages import GROUND_TRUTH_TOPIC
 from ..recording.pipeline import finish_output, open_output, open_recording, run
+from ..storage import Location
 from ..validate import frames_text
 from .channels import (
     Channels,
@@ -49,7 +50,7 @@ METADATA_NAME = "mcapfuse.degrade"
 
 
 def _run_metadata(
-    path: Path,
+    path: Location,
     specs: Sequence[ConditionSpec],
     options: DegradeOptions,
     channels: Channels,

@@ -24,6 +24,7 @@ from ..anomaly import load_model, save_model
 from ..console import is_quiet
 from ..errors import McapfuseError, ModelError, UsageError
 from ..fuse import FuseOptions
+from ..storage import Location, Url, location
 from ..train import fit_sampled, sample_counts
 from ..validate import check_flag, check_text, fail
 from .batch import Batch, BatchSummary, describe_error, outcome
@@ -55,15 +56,15 @@ OUTPUT_SUFFIX = "_fused.mcap"
 class FleetOptions:
     """Where a fleet's outputs go, which recordings define normal, where tasks run."""
 
-    out_dir: Path
+    out_dir: Location
     reference: str | None = None
     cluster: ClusterOptions = field(default_factory=ClusterOptions)
     force: bool = False
 
     def __post_init__(self) -> None:
         """Refuse a bad value (UsageError naming the option) before any file is opened."""
-        if not isinstance(self.out_dir, str | os.PathLike) or not str(self.out_dir):
-            fail("--out-dir", "a folder path", self.out_dir)
+        if not isinstance(self.out_dir, str | os.PathLike | Url) or not str(self.out_dir):
+            fail("--out-dir", "a folder path or URL", self.out_dir)
         check_text("--reference", self.reference)
         if not isinstance(self.cluster, ClusterOptions):
             fail("cluster", "a ClusterOptions", self.cluster)
@@ -77,13 +78,13 @@ class _Plan:
     jobs: list[FuseJob]
     current: list[str]
     failed: list[Failure]
-    model: Path
+    model: Location
     fit: bool  # whether the model is to be fitted on the references' deferred passes
     references: list[str]  # output names of the reference recordings, in input order
     provenance: dict[str, Any]
 
 
-def _references(pattern: str | None, recordings: list[Recording], skip: Path) -> set[Path]:
+def _references(pattern: str | None, recordings: list[Recording], skip: Location) -> set[Location]:
     if pattern is None:
         return {r.path.resolve() for r in recordings}
     named = {r.path.resolve() for r in find_recordings([pattern], skip=skip)}
@@ -95,7 +96,7 @@ def _references(pattern: str | None, recordings: list[Recording], skip: Path) ->
 
 def _plan(inputs: Sequence[str], options: FuseOptions, fleet: FleetOptions) -> _Plan:
     """Decide what a run does: which recordings are up to date, which model scores them."""
-    out_dir = fleet.out_dir
+    out_dir = location(fleet.out_dir)
     recordings = find_recordings(inputs, skip=out_dir)
     refs = _references(fleet.reference, recordings, out_dir)
     digest = options_digest(options)
@@ -138,7 +139,7 @@ def _plan(inputs: Sequence[str], options: FuseOptions, fleet: FleetOptions) -> _
     return _Plan(jobs, current, failed, model, fit, references, provenance)
 
 
-def _model_current(path: Path, provenance: dict[str, Any]) -> bool:
+def _model_current(path: Location, provenance: dict[str, Any]) -> bool:
     """Return whether a fleet model file was fitted on these references and options."""
     if not path.is_file():
         return False
@@ -154,10 +155,10 @@ def fleet_fuse(inputs: Sequence[str], options: FuseOptions, fleet: FleetOptions)
     Raises UsageError (nothing done) when the inputs name nothing or the cluster cannot
     be reached; a recording that fails is in the summary's `failed`.
     """
-    out_dir = fleet.out_dir
+    out_dir = location(fleet.out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise UsageError(f"--out-dir {out_dir} is a file; expected a folder")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir.mkdir(parents=True, exist_ok=True)  # a bucket: checked that it exists
     plan = _plan(inputs, options, fleet)
     summary = BatchSummary(skipped=list(plan.current))
     with connect(fleet.cluster) as client:
@@ -297,12 +298,15 @@ def _results(names: Sequence[str], futures: dict[str, Any]) -> dict[str, list[An
 
 
 def _clean(jobs: list[FuseJob]) -> None:
-    """Remove what killed tasks left of these jobs: temporary files, partial files."""
+    """Remove what killed tasks left of these jobs: temporary files, partial files (an
+    upload to a URL leaves no temporary object: only its partial file may be left)."""
     for job in jobs:
         folder = job.output.parent
-        for stale in (
-            *folder.glob(f".{job.output.name}.*.tmp"),
-            *folder.glob(f".{job.partial.name}.*.tmp"),
-            job.partial,
-        ):
-            stale.unlink(missing_ok=True)
+        stale: list[Location] = [job.partial]
+        if isinstance(folder, Path):
+            stale += [
+                *folder.glob(f".{job.output.name}.*.tmp"),
+                *folder.glob(f".{job.partial.name}.*.tmp"),
+            ]
+        for path in stale:
+            path.unlink(missing_ok=True)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ..errors import KittiFormatError, UsageError
 from ..kitti.source import KittiFormat, detect_format
+from ..storage import Location, Url, expand, is_url, listing
 
 __all__ = ["KittiUnit", "Recording", "find_kitti", "find_recordings", "output_names"]
 
@@ -19,9 +20,9 @@ _GLOB = set("*?[")
 @dataclass(frozen=True)
 class Recording:
     """One recording of a fleet: `path` as the user's tree names it (an .mcap file or a
-    ROS 2 bag folder)."""
+    ROS 2 bag folder; a path or a URL)."""
 
-    path: Path
+    path: Location
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,48 @@ def _search(folder: Path, skip: Path | None) -> Iterable[Path]:
         yield from (here / f for f in sorted(files) if f.endswith(".mcap") and f[0] != ".")
 
 
-def _expand(item: str, skip: Path | None) -> list[Path]:
+def _search_url(folder: Url, skip: Location | None) -> list[Location]:
+    """Return the recordings below a folder of objects, in the order `_search` gives a
+    local tree's: .mcap objects and bag folders, none below a hidden name or `skip`."""
+    depth = len(folder.parts)
+    files = [
+        u
+        for u in listing(folder)
+        if not any(n.startswith(".") for n in u.parts[depth:])
+        and not (isinstance(skip, Url) and u.url.startswith(skip.url + "/"))
+    ]
+    mcaps = {u.parent for u in files if u.suffix == ".mcap"}
+    bags = {u.parent for u in files if u.name == "metadata.yaml"} & mcaps - {folder}
+    found: dict[Url, None] = {}
+    # os.walk's order: a folder's files (sorted) before its subfolders (sorted).
+    for u in sorted(files, key=lambda u: [*((1, d) for d in u.parts[depth:-1]), (0, u.name)]):
+        bag = next((b for b in bags if u.url.startswith(b.url + "/")), None)
+        if bag is not None:
+            found.setdefault(bag)
+        elif u.suffix == ".mcap":
+            found.setdefault(u)
+    return list(found)
+
+
+def _expand_url(url: Url, skip: Location | None) -> list[Location]:
+    if _GLOB & set(url.key):
+        matches = expand(url)
+        if not matches:
+            raise UsageError(f"{url} matches no object")
+        return [p for m in matches for p in _expand_url(m, skip)]
+    if url.is_file():
+        return [url]
+    if url.is_dir():
+        names = {u.name for u in url.glob("*")}
+        if "metadata.yaml" in names and any(n.endswith(".mcap") for n in names):
+            return [url]  # a ROS 2 bag
+        return _search_url(url, skip)
+    raise UsageError(f"{url} does not exist; expected a recording, a folder or a pattern")
+
+
+def _expand(item: str, skip: Location | None) -> list[Location]:
+    if is_url(item):
+        return _expand_url(Url.parse(item), skip)
     if _GLOB & set(item):
         matches = [Path(m) for m in sorted(glob.glob(item, recursive=True))]
         if not matches:
@@ -68,11 +110,11 @@ def _expand(item: str, skip: Path | None) -> list[Path]:
     if not path.exists():
         raise UsageError(f"{path} does not exist; expected a recording, a folder or a pattern")
     if path.is_dir() and not _is_bag(path):
-        return list(_search(path, skip))
+        return list(_search(path, skip if isinstance(skip, Path) else None))
     return [path]
 
 
-def find_recordings(items: Sequence[str], *, skip: Path | None = None) -> list[Recording]:
+def find_recordings(items: Sequence[str], *, skip: Location | None = None) -> list[Recording]:
     """Return the recordings that files, bag folders, searched folders and glob patterns
     name, each once, in the order given (a folder's in sorted order); `skip` is a folder
     not searched (the fleet's own outputs).
@@ -80,7 +122,7 @@ def find_recordings(items: Sequence[str], *, skip: Path | None = None) -> list[R
     Raises UsageError for a name that does not exist, a pattern that matches nothing,
     or when nothing is found.
     """
-    seen: dict[Path, Recording] = {}
+    seen: dict[Location, Recording] = {}
     for item in items:
         for path in _expand(item, skip.resolve() if skip is not None else None):
             seen.setdefault(path.resolve(), Recording(path))
@@ -89,7 +131,7 @@ def find_recordings(items: Sequence[str], *, skip: Path | None = None) -> list[R
     return list(seen.values())
 
 
-def output_names(paths: Sequence[Path], suffix: str) -> list[str]:
+def output_names(paths: Sequence[Location], suffix: str) -> list[str]:
     """Return a distinct output file name per path: its stem plus `suffix`, with as many
     parent folder names in front as it takes to tell two apart."""
     parts = [

@@ -17,16 +17,16 @@ import html
 import io
 import json
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..atomic import write_atomic
-from ..errors import UsageError
+from ..errors import McapfuseError, UsageError
 from ..fuse.contract import EVENTS_TOPIC, output_topics
 from ..recording.read import read_summary
 from ..report import CameraFrames, read_fused, summarise, write_csv
+from ..storage import Location, location
 
 __all__ = ["Entry", "fleet_report", "recording_entry", "write_report"]
 
@@ -83,7 +83,7 @@ def _drive_offset(cameras: list[CameraFrames]) -> dict[str, Any]:
     }
 
 
-def recording_entry(output: Path) -> Entry:
+def recording_entry(output: Location) -> Entry:
     """Read a fused output's metrics, verdicts and worst frames into a report entry."""
     fused = read_fused(output)
     cameras = fused.cameras
@@ -133,7 +133,7 @@ def _image(data: bytes) -> Any:
     return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
 
 
-def _thumbnails(output: Path, frames: list[tuple[str, dict[str, Any]]]) -> list[dict[str, Any]]:
+def _thumbnails(output: Location, frames: list[tuple[str, dict[str, Any]]]) -> list[dict[str, Any]]:
     """Return each frame's thumbnail (base64 JPEG) and its Log message's text."""
     import cv2
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
@@ -210,13 +210,13 @@ def _worst_first(e: Entry) -> tuple[Any, ...]:
     )
 
 
-def fused_outputs(out_dir: Path) -> list[Path]:
+def fused_outputs(out_dir: Location) -> list[Location]:
     """Return the fused outputs of a fleet folder (not the hidden partial files)."""
-    return sorted(p for p in out_dir.glob("*.mcap") if not p.name.startswith("."))
+    return sorted((p for p in out_dir.glob("*.mcap") if not p.name.startswith(".")), key=str)
 
 
 def write_report(
-    out_dir: Path, *, client: Any = None, failed: dict[str, str] | None = None
+    out_dir: Location, *, client: Any = None, failed: dict[str, str] | None = None
 ) -> list[Entry]:
     """Write fleet.json, fleet.csv and fleet.html of the fused outputs in `out_dir`.
 
@@ -248,24 +248,26 @@ def write_report(
     return entries
 
 
-def fleet_report(out_dir: Path) -> list[Entry]:
-    """Rebuild the fleet report of `out_dir` (`mcapfuse fleet report`); return its rows.
+def fleet_report(out_dir: Location | str) -> list[Entry]:
+    """Rebuild the fleet report of `out_dir` (a folder or a URL; `mcapfuse fleet
+    report`); return its rows.
 
-    Raises UsageError when `out_dir` is not a folder.
+    Raises UsageError when `out_dir` is not a folder, StorageError when it cannot be
+    reached.
     """
-    out_dir = Path(out_dir)
+    out_dir = location(out_dir)
     if not out_dir.is_dir():
         raise UsageError(f"{out_dir} is not a folder; expected a fleet's --out-dir")
     return write_report(out_dir)
 
 
-def _previous_failures(out_dir: Path) -> dict[str, str]:
+def _previous_failures(out_dir: Location) -> dict[str, str]:
     try:
         doc = json.loads((out_dir / "fleet.json").read_text(encoding="utf-8"))
         return {
             r["recording"]: r["error"] for r in doc["recordings"] if r.get("status") == "failed"
         }
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, McapfuseError, ValueError, KeyError, TypeError):
         return {}
 
 

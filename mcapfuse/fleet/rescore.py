@@ -7,18 +7,17 @@ cluster. Each output's mcapfuse.fleet record is kept as it was.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from ..console import warn
 from ..errors import McapfuseError, UsageError
 from ..fuse.rescoring import RescoreSummary, rescore_in_place
+from ..storage import Location, location
 from .report import fused_outputs, write_report
 
 __all__ = ["fleet_rescore"]
 
 
 def fleet_rescore(
-    out_dir: Path, *, model: Path | None = None, strict: bool = False
+    out_dir: Location, *, model: Location | None = None, strict: bool = False
 ) -> tuple[list[RescoreSummary], dict[str, str]]:
     """Rescore every fused output in `out_dir` onto itself with `model` (None: each its own
     fit) and rebuild the fleet report; return the outputs rescored and the failures (file
@@ -26,7 +25,7 @@ def fleet_rescore(
 
     Raises UsageError when `out_dir` is not a folder or holds no fused output.
     """
-    out_dir = Path(out_dir)
+    out_dir = location(out_dir)
     if not out_dir.is_dir():
         raise UsageError(f"{out_dir} is not a folder; expected a fleet's --out-dir")
     outputs = fused_outputs(out_dir)

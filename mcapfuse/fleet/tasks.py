@@ -29,6 +29,7 @@ from ..fuse import FuseOptions, FuseSummary, Unscored, fuse, write_scores
 from ..recording.read import open_binary, read_summary, resolve_input
 from ..reference import DriveSummary, sample_indices, summarise
 from ..report import CameraFrames
+from ..storage import Location, location, stat
 from ..train import CameraTable, camera_tables
 
 __all__ = [
@@ -64,14 +65,14 @@ class FuseJob:
     """
 
     name: str
-    input: Path
-    output: Path
+    input: Location
+    output: Location
     options: FuseOptions
     record: dict[str, str]
     defer: bool = False
 
     @property
-    def partial(self) -> Path:
+    def partial(self) -> Location:
         """Return the hidden file a deferred pass writes beside the output."""
         return self.output.with_name(f".{self.output.stem}.partial.mcap")
 
@@ -240,11 +241,13 @@ def convert_recording(job: ConvertJob) -> Done | Failure:
     return Done(job.name, summary.frames, time.perf_counter() - start, tuple(log))
 
 
-def fingerprint(recording: Path) -> dict[str, str]:
-    """Return what identifies a recording's MCAP file: its path, size and change time."""
+def fingerprint(recording: Location) -> dict[str, str]:
+    """Return what identifies a recording's MCAP file: its path (URL), size and change
+    time, and an object's ETag."""
     path = resolve_input(recording)
-    st = path.stat()
-    return {"input": str(path.resolve()), "size": str(st.st_size), "mtime_ns": str(st.st_mtime_ns)}
+    st = stat(path)
+    record = {"input": str(path.resolve()), "size": str(st.size), "mtime_ns": str(st.mtime_ns)}
+    return record if isinstance(path, Path) else {**record, "etag": st.etag}
 
 
 def options_digest(options: FuseOptions) -> str:
@@ -254,12 +257,12 @@ def options_digest(options: FuseOptions) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def model_digest(path: Path) -> str:
+def model_digest(path: Location) -> str:
     """Return a digest of a model file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+    return hashlib.sha256(location(path).read_bytes()).hexdigest()[:16]
 
 
-def recorded(output: Path, name: str = FLEET_RECORD) -> dict[str, str] | None:
+def recorded(output: Location, name: str = FLEET_RECORD) -> dict[str, str] | None:
     """Return the `name` metadata record of a complete MCAP file, or None (no such
     record, no file, or a file cut short)."""
     if not output.is_file():

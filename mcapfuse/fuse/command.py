@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, replace
-from pathlib import Path
 from typing import Any
 
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -34,6 +33,7 @@ from ..recording.window import (
     messages_before,
     resolve_window,
 )
+from ..storage import Location, location
 from .contract import EVENTS_TOPIC, OUTPUT_TYPES, ZSTD_LEVEL, output_topics
 from .fusepass import FusePass
 from .results import FuseOptions, FuseSummary
@@ -42,14 +42,14 @@ from .scoring import run_records, summary_tables
 __all__ = ["fuse", "list_channels"]
 
 
-def list_channels(path: Path, options: FuseOptions = FuseOptions()) -> str:
+def list_channels(path: Location, options: FuseOptions = FuseOptions()) -> str:
     """Return what `fuse --list` prints: the channels and how they were matched."""
     path = resolve_input(path)
     with open_binary(path) as f:
         return _discover(read_summary(f, path), path, options).describe()
 
 
-def _discover(summary: Summary, path: Path, options: FuseOptions) -> Discovery:
+def _discover(summary: Summary, path: Location, options: FuseOptions) -> Discovery:
     return discover(
         summary,
         lidar=options.lidar,
@@ -60,8 +60,8 @@ def _discover(summary: Summary, path: Path, options: FuseOptions) -> Discovery:
 
 
 def fuse(
-    input_path: Path,
-    out: Path,
+    input_path: Location | str,
+    out: Location | str,
     options: FuseOptions = FuseOptions(),
     *,
     sink: Sink | None = None,
@@ -79,7 +79,7 @@ def fuse(
     Raises McapfuseError subclasses on bad input; nothing is written then. Tunes this
     process's allocator (glibc) for the pass, see `mcapfuse.memory.keep_freed_memory`.
     """
-    out = Path(out)
+    out = location(out)
     with open_recording(input_path, out, force=options.force) as rec:
         keep_freed_memory()  # this process's allocator, for the pass (see mcapfuse.memory)
         disc = _discover(rec.summary, rec.path, options)
@@ -140,7 +140,7 @@ def fuse(
     return FuseSummary(out, disc.lidar_topic, fuser.summary, fuser.scan_count, tables, unscored)
 
 
-def _check_not_fused(path: Path, disc: Discovery, options: FuseOptions) -> None:
+def _check_not_fused(path: Location, disc: Discovery, options: FuseOptions) -> None:
     """Raise unless `options.sidecar`, when the input holds fused channels already:
     fusing into a copy of a fused file would put two passes on the same channels."""
     fused = sorted(
@@ -154,7 +154,7 @@ def _check_not_fused(path: Path, disc: Discovery, options: FuseOptions) -> None:
         )
 
 
-def _check_topics(path: Path, summary: Summary, topics: tuple[str, ...] | None) -> None:
+def _check_topics(path: Location, summary: Summary, topics: tuple[str, ...] | None) -> None:
     """Refuse a `--topics` name the input has no channel of (UsageError)."""
     present = {c.topic for c in summary.channels.values()}
     missing = [t for t in topics or () if t not in present]
@@ -195,7 +195,7 @@ def _declare(sink: Sink, disc: Discovery, options: FuseOptions) -> None:
     sink.declare(EVENTS_TOPIC, Log)
 
 
-def _warn_about(path: Path, fuser: FusePass, options: FuseOptions) -> None:
+def _warn_about(path: Location, fuser: FusePass, options: FuseOptions) -> None:
     """Warn about the messages left out and the frames not fused, per camera."""
     for topic, n in fuser.bad_messages.items():
         warn(f"{path}: {n} malformed messages on {topic} left out ({fuser.bad_reasons[topic]})")
@@ -223,7 +223,7 @@ def _clock_off(options: FuseOptions) -> str:
     )
 
 
-def _nothing_fused(path: Path, disc: Discovery, fuser: FusePass) -> str:
+def _nothing_fused(path: Location, disc: Discovery, fuser: FusePass) -> str:
     parts = []
     for c in fuser.summary.values():
         why = []
@@ -252,7 +252,7 @@ def _nothing_fused(path: Path, disc: Discovery, fuser: FusePass) -> str:
     )
 
 
-def _run_metadata(path: Path, options: FuseOptions, disc: Discovery) -> dict[str, str]:
+def _run_metadata(path: Location, options: FuseOptions, disc: Discovery) -> dict[str, str]:
     opts = asdict(replace(options, workers=None, force=False))
     opts["model"] = options.model.name if options.model is not None else None
     return {

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from mcap.reader import make_reader
@@ -24,6 +23,7 @@ from ..messages import FusionMetrics
 from ..recording.read import messages_in_order, open_binary, read_summary, resolve_input
 from ..recording.writer import McapOutput, check_output
 from ..report import message_fields
+from ..storage import Location, location
 from .contract import EVENTS_TOPIC, ZSTD_LEVEL, output_topics
 from .results import CameraSummary, FusedFrame, FuseOptions, Unscored
 from .scoring import load_checked, run_records, score_anomalies, summary_tables
@@ -39,12 +39,12 @@ RUN_RECORD = "mcapfuse.run"
 class RescoreSummary:
     """What `rescore` wrote: per camera, its frames scored and anomalies."""
 
-    output: Path
+    output: Location
     frames: dict[str, int]
     anomalies: dict[str, int]
 
 
-def _records(f: Any, path: Path) -> tuple[dict[str, str], dict[str, dict[str, str]], int]:
+def _records(f: Any, path: Location) -> tuple[dict[str, str], dict[str, dict[str, str]], int]:
     """Return a fused file's mcapfuse.run record, the records after it (a fleet's), in
     order, and how many records come before its mcapfuse.summary (the input's own, which
     may hold a run record of `convert`); RecordingError when it is not a fused output."""
@@ -63,7 +63,9 @@ def _records(f: Any, path: Path) -> tuple[dict[str, str], dict[str, dict[str, st
     return records[at][1], dict(records[at + 1 :]), at - 1
 
 
-def _options(run: dict[str, str], path: Path, model: Path | None, strict: bool) -> FuseOptions:
+def _options(
+    run: dict[str, str], path: Location, model: Location | None, strict: bool
+) -> FuseOptions:
     """Return the scoring options the file was fused with, with `model` (None: own fit)."""
     try:
         o = json.loads(run["options"])
@@ -82,7 +84,7 @@ def _options(run: dict[str, str], path: Path, model: Path | None, strict: bool) 
         ) from err
 
 
-def _frames(f: Any, path: Path, cameras: dict[str, str]) -> dict[str, list[FusedFrame]]:
+def _frames(f: Any, path: Location, cameras: dict[str, str]) -> dict[str, list[FusedFrame]]:
     """Return each camera's fused frames as its stored metrics messages say, in order."""
     topics = {output_topics(camera)["metrics"]: camera for camera in cameras}
     frames: dict[str, list[FusedFrame]] = {camera: [] for camera in cameras}
@@ -101,10 +103,10 @@ def _frames(f: Any, path: Path, cameras: dict[str, str]) -> dict[str, list[Fused
 
 
 def rescore(
-    fused: Path,
-    out: Path,
+    fused: Location,
+    out: Location,
     *,
-    model: Path | None = None,
+    model: Location | None = None,
     strict: bool = False,
     force: bool = False,
 ) -> RescoreSummary:
@@ -115,22 +117,24 @@ def rescore(
     one of its cameras) or UsageError (an output not to be written) before anything is
     written.
     """
-    path = resolve_input(Path(fused))
-    out = Path(out)
+    path = resolve_input(location(fused))
+    out = location(out)
     check_output(out, force=force, inputs=(path,))
     return _rescore(path, out, model=model, strict=strict)
 
 
 def rescore_in_place(
-    fused: Path, *, model: Path | None = None, strict: bool = False
+    fused: Location, *, model: Location | None = None, strict: bool = False
 ) -> RescoreSummary:
     """Rescore the fused file `fused` onto itself (replaced once the new file is complete;
     see `rescore`)."""
-    path = resolve_input(Path(fused))
+    path = resolve_input(location(fused))
     return _rescore(path, path, model=model, strict=strict)
 
 
-def _rescore(path: Path, out: Path, *, model: Path | None, strict: bool) -> RescoreSummary:
+def _rescore(
+    path: Location, out: Location, *, model: Location | None, strict: bool
+) -> RescoreSummary:
     """Rescore `path` into `out` (which may be `path`: the new file replaces it)."""
     with open_binary(path) as f:
         summary = read_summary(f, path)
@@ -143,7 +147,7 @@ def _rescore(path: Path, out: Path, *, model: Path | None, strict: bool) -> Resc
         loaded = None if model is None else load_checked(model, list(cameras), strict=strict)
         frames = _frames(f, path, cameras)
     opts = json.loads(run["options"])
-    opts.update(model=None if model is None else Path(model).name, strict=strict)
+    opts.update(model=None if model is None else location(model).name, strict=strict)
     run = {**run, "options": json.dumps(opts, sort_keys=True)}
     cams = {camera: CameraSummary(camera, topic) for camera, topic in cameras.items()}
     drop = [EVENTS_TOPIC, *(output_topics(camera)["anomaly"] for camera in cameras)]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from ..anomaly import DEFAULT_CONTAMINATION, DEFAULT_DEVIATION, FEATURE_SETS
@@ -12,6 +11,7 @@ from ..errors import UsageError
 from ..fusion.frame import RenderOptions
 from ..recording.window import check_time
 from ..recording.writer import COMPRESSIONS, Compression
+from ..storage import Location, Url
 from ..validate import (
     check_anomaly,
     check_choice,
@@ -43,7 +43,7 @@ class FuseOptions:
     seed: int = 0
     contamination: float | str | None = DEFAULT_CONTAMINATION
     deviation: float = DEFAULT_DEVIATION
-    model: Path | None = None
+    model: Location | None = None
     strict: bool = False
     # The window of log time fused and copied (see mcapfuse.recording.window): RFC 3339
     # times, or seconds from the recording's first message; None: from the first, to the last.
@@ -66,7 +66,7 @@ class FuseOptions:
         check_flag("--force", self.force)
         check_choice("--features", self.features, FEATURE_SETS)
         check_anomaly(seed=self.seed, contamination=self.contamination, deviation=self.deviation)
-        if self.model is not None and not isinstance(self.model, str | os.PathLike):
+        if self.model is not None and not isinstance(self.model, str | os.PathLike | Url):
             fail("--model", "None or the path of a model file", self.model)
         check_time("--start", self.start)
         check_time("--end", self.end)
@@ -125,7 +125,7 @@ class FuseSummary:
     `unscored` is set by a pass with deferred scores (and `tables` is empty then).
     """
 
-    output: Path
+    output: Location
     lidar_topic: str
     cameras: dict[str, CameraSummary]
     scans: int = 0

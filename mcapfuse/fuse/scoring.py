@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,6 +33,7 @@ from ..recording.read import open_binary, read_summary
 from ..recording.sink import Sink
 from ..recording.writer import McapOutput, check_output
 from ..report import CameraFrames, message_fields, summarise
+from ..storage import Location
 from .contract import EVENTS_TOPIC, ZSTD_LEVEL, output_topics
 from .results import CameraSummary, FusedFrame, FuseOptions, FuseSummary, Unscored
 
@@ -54,7 +54,7 @@ MIN_FRAMES_TO_FIT = 8
 MIN_DRIVE_FRAMES = 3
 
 
-def load_checked(path: Path, cameras: Sequence[str], *, strict: bool = False) -> CameraModels:
+def load_checked(path: Location, cameras: Sequence[str], *, strict: bool = False) -> CameraModels:
     """Load a model file; check that it has a normal for each of `cameras` and that the
     fused metrics have its features (ModelError otherwise)."""
     model = load_model(path, strict=strict)
@@ -172,10 +172,10 @@ def _why(scores: Scores, i: int, features: tuple[str, ...]) -> str:
 
 
 def write_scores(
-    partial: Path,
+    partial: Location,
     unscored: Unscored,
     summary: FuseSummary,
-    out: Path,
+    out: Location,
     options: FuseOptions,
     *,
     metadata: dict[str, dict[str, str]] | None = None,

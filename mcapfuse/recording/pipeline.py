@@ -23,7 +23,6 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, BinaryIO, Generic, Protocol, TypeVar
 
 from mcap.records import Channel, Message, Schema
@@ -31,6 +30,7 @@ from mcap.summary import Summary
 
 from ..console import progress
 from ..errors import RecordingError
+from ..storage import Location, location
 from ..sync import Decision, Pairing, ReorderBuffer
 from ..types import Calibration
 from .decode import decode_message
@@ -69,7 +69,7 @@ CalibT = TypeVar("CalibT")
 class Recording:
     """An input open for one pass: its MCAP file, the open file and its summary."""
 
-    path: Path
+    path: Location
     file: BinaryIO
     summary: Summary
 
@@ -95,11 +95,14 @@ class StreamingPass(Protocol):
 
 
 @contextmanager
-def open_recording(input_path: Path, out: Path, *, force: bool) -> Iterator[Recording]:
+def open_recording(
+    input_path: Location | str, out: Location | str, *, force: bool
+) -> Iterator[Recording]:
     """Resolve `input_path`, check that `out` may be written, and open the input with its
-    summary read. Raises RecordingError or UsageError (nothing written then)."""
-    path = resolve_input(Path(input_path))
-    check_output(Path(out), force=force, inputs=(path,))
+    summary read (each a local path or a URL). Raises RecordingError, StorageError or
+    UsageError (nothing written then)."""
+    path = resolve_input(input_path)
+    check_output(location(out), force=force, inputs=(path,))
     with open_binary(path) as f:
         yield Recording(path, f, read_summary(f, path))
 
@@ -107,7 +110,7 @@ def open_recording(input_path: Path, out: Path, *, force: bool) -> Iterator[Reco
 @contextmanager
 def open_output(
     rec: Recording,
-    out: Path,
+    out: Location,
     *,
     compression: Compression,
     zstd_level: int = 3,
@@ -115,7 +118,7 @@ def open_output(
 ) -> Iterator[McapOutput]:
     """Open the output file (kept only if the block succeeds); with `verbatim` it starts
     as a copy of the input's chunks and records, as they are."""
-    with McapOutput(Path(out), compression=compression, zstd_level=zstd_level) as writer:
+    with McapOutput(out, compression=compression, zstd_level=zstd_level) as writer:
         if verbatim:
             writer.copy_recording(rec.path, rec.summary)
         yield writer

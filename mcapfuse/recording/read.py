@@ -7,7 +7,7 @@ import queue
 import threading
 from collections.abc import Generator, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import BinaryIO, TypeVar
+from typing import BinaryIO, TypeVar, overload
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -15,6 +15,7 @@ from mcap.records import Channel, Message, Schema
 from mcap.summary import Summary
 
 from ..errors import RecordingError
+from ..storage import Location, Url, location, open_read
 from .mcapwriter import MCAP0_MAGIC
 
 __all__ = ["messages_in_order", "open_binary", "prefetch", "read_summary", "resolve_input"]
@@ -22,17 +23,24 @@ __all__ = ["messages_in_order", "open_binary", "prefetch", "read_summary", "reso
 T = TypeVar("T")
 
 
-def resolve_input(path: Path) -> Path:
-    """Return the MCAP file of `path`: the file itself, or the one .mcap in a ROS 2 bag folder.
+@overload
+def resolve_input(path: Path) -> Path: ...
+@overload
+def resolve_input(path: Url) -> Url: ...
+@overload
+def resolve_input(path: Location | str) -> Location: ...
+def resolve_input(path: Location | str) -> Location:
+    """Return the MCAP file of `path` (a local path or a URL): the file itself, or the
+    one .mcap in a ROS 2 bag folder.
 
     Raises RecordingError saying what to do with a folder that holds no MCAP (a sqlite3
-    bag) or a ROS 1 .bag file.
+    bag) or a ROS 1 .bag file; StorageError when a URL cannot be reached.
     """
-    path = Path(path)
+    path = location(path)
     if not path.exists():
         raise RecordingError(f"{path} does not exist; expected an MCAP recording")
     if path.is_dir():
-        mcaps = sorted(path.glob("*.mcap"))
+        mcaps: list[Location] = sorted(path.glob("*.mcap"), key=str)
         if len(mcaps) == 1:
             return mcaps[0]
         if mcaps:
@@ -44,7 +52,7 @@ def resolve_input(path: Path) -> Path:
                 "(ros2 bag convert, or rosbags-convert --dst-storage mcap)"
             )
         raise RecordingError(f"{path} is a folder with no .mcap file; expected an MCAP recording")
-    with path.open("rb") as f:
+    with open_binary(path) as f:
         head = f.read(13)
     if head.startswith(b"#ROSBAG V2.0"):
         raise RecordingError(
@@ -55,15 +63,18 @@ def resolve_input(path: Path) -> Path:
     return path
 
 
-def open_binary(path: Path) -> BinaryIO:
-    """Open a file for reading; RecordingError when it cannot be read."""
-    try:
-        return Path(path).open("rb")
-    except OSError as err:
-        raise RecordingError(f"cannot read {path}: {err.strerror}") from err
+def open_binary(path: Location) -> BinaryIO:
+    """Open a file (a path or a URL: range requests, bounded memory) for reading;
+    RecordingError or StorageError when it cannot be read."""
+    if isinstance(path, Path):
+        try:
+            return path.open("rb")
+        except OSError as err:
+            raise RecordingError(f"cannot read {path}: {err.strerror}") from err
+    return open_read(path)
 
 
-def read_summary(f: BinaryIO, path: Path) -> Summary:
+def read_summary(f: BinaryIO, path: Location) -> Summary:
     """Return the summary section of the indexed MCAP file open as `f` (rewound after).
 
     Raises RecordingError naming the file when it ends early (without the closing
@@ -93,7 +104,7 @@ def read_summary(f: BinaryIO, path: Path) -> Summary:
 
 def messages_in_order(
     f: BinaryIO,
-    path: Path,
+    path: Location,
     *,
     topics: Sequence[str] | None = None,
     start_ns: int | None = None,

@@ -23,13 +23,13 @@ from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from decimal import Decimal, InvalidOperation
-from pathlib import Path
 from typing import BinaryIO
 
 from mcap.records import Channel, Message, Schema
 from mcap.summary import Summary
 
 from ..errors import RecordingError, UsageError
+from ..storage import Location
 from ..types import Transform
 from .decode import decode_message
 from .read import messages_in_order
@@ -135,7 +135,7 @@ def _iso(ns: int) -> str:
 
 
 def resolve_window(
-    summary: Summary, path: Path, start: str | float | None, end: str | float | None
+    summary: Summary, path: Location, start: str | float | None, end: str | float | None
 ) -> TimeWindow | None:
     """Return the window `start`..`end` of the recording (None: neither is given).
 
@@ -187,7 +187,7 @@ class WindowRead:
     margin_ns: int
 
 
-def _state_at_start(f: BinaryIO, path: Path, read: WindowRead) -> list[Message3]:
+def _state_at_start(f: BinaryIO, path: Location, read: WindowRead) -> list[Message3]:
     """Return the messages in force at the window's start (step 2 of the module's
     docstring), in the order they were logged, each with log time the window's start."""
     start = read.window.start_ns
@@ -211,7 +211,9 @@ def _state_at_start(f: BinaryIO, path: Path, read: WindowRead) -> list[Message3]
     return [(s, c, replace(m, log_time=start)) for _, (s, c, m) in kept]
 
 
-def messages_before(f: BinaryIO, path: Path, summary: Summary, topic: str, start_ns: int) -> int:
+def messages_before(
+    f: BinaryIO, path: Location, summary: Summary, topic: str, start_ns: int
+) -> int:
     """Return how many messages of `topic` were logged before `start_ns`, from the
     message index records of the chunks (small; no chunk is decompressed), or by
     reading the messages when the file has no chunk index."""
@@ -241,7 +243,7 @@ def _u64(data: bytes, at: int) -> int:
 
 
 def windowed_messages(
-    f: BinaryIO, path: Path, topics: Sequence[str] | None, read: WindowRead
+    f: BinaryIO, path: Location, topics: Sequence[str] | None, read: WindowRead
 ) -> Iterator[Message3]:
     """Yield the messages of `topics` (None: all) for reading `read.window`, in log-time
     order (the module's docstring says which)."""

@@ -6,7 +6,6 @@ import os
 import queue
 import threading
 from collections.abc import Callable, Collection
-from pathlib import Path
 from typing import Any, BinaryIO, Literal
 
 from mcap.reader import make_reader
@@ -15,8 +14,9 @@ from mcap.summary import Summary
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from .. import __version__
-from ..atomic import AtomicFile
+from ..atomic import staged
 from ..errors import UsageError
+from ..storage import Location, check_folder, location, open_read
 from .mcapwriter import ChunkedWriter
 from .sink import Sink, SinkContext
 
@@ -47,17 +47,19 @@ def usable_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def check_output(path: Path, *, force: bool, inputs: tuple[Path, ...] = ()) -> None:
-    """Refuse an output that exists (without force), is a folder, or is one of the inputs."""
+def check_output(path: Location, *, force: bool, inputs: tuple[Location, ...] = ()) -> None:
+    """Refuse an output that exists (without force), is a folder, or is one of the
+    inputs, or whose folder (bucket) does not exist or is read-only."""
+    path = location(path)
+    check_folder(path.parent)
     if path.is_dir():
         raise UsageError(f"output {path} is a folder; expected a file name such as out.mcap")
+    there = path.exists()
     for src in inputs:
-        if path.exists() and src.exists() and path.resolve() == src.resolve():
+        if there and src.exists() and path.resolve() == src.resolve():
             raise UsageError(f"output {path} is the input; the input is never modified")
-    if path.exists() and not force:
+    if there and not force:
         raise UsageError(f"output {path} exists; pass --force to overwrite it")
-    if not path.parent.exists():
-        raise UsageError(f"output folder {path.parent} does not exist")
 
 
 class McapOutput(SinkContext, Sink):
@@ -79,7 +81,7 @@ class McapOutput(SinkContext, Sink):
 
     def __init__(
         self,
-        path: Path,
+        path: Location,
         *,
         compression: Compression = "zstd",
         chunk_size: int = 1024 * 1024,
@@ -88,8 +90,8 @@ class McapOutput(SinkContext, Sink):
         profile: str = "",
         threads: int | None = 1,
     ) -> None:
-        self.path = Path(path)
-        self._output = AtomicFile(self.path)
+        self.path = location(path)
+        self._output = staged(self.path)
         self._file = self._output.file
         self._writer = ChunkedWriter(
             self._file,
@@ -291,7 +293,7 @@ class McapOutput(SinkContext, Sink):
 
     def copy_recording(
         self,
-        path: Path,
+        path: Location,
         summary: Summary,
         *,
         drop_topics: Collection[str] = (),
@@ -303,13 +305,14 @@ class McapOutput(SinkContext, Sink):
 
         `summary` is the file's summary section (with its statistics). Must come before
         any write: the file's schema and channel ids are kept, this output's own channels
-        come after them. The file is read (in the writer thread) through its own handle.
+        come after them. The file is read (in the writer thread) through its own handle:
+        the kernel copies a local file's chunks, a URL's are read and written in blocks.
         Chunks holding messages to drop are re-written, the others copied as they are.
         """
         drop_ids = frozenset(c.id for c in summary.channels.values() if c.topic in drop_topics)
 
         def copy() -> None:
-            with open(path, "rb") as src:
+            with open_read(path) as src:
                 self._writer.copy_data_section(  # refuses to come after a write
                     src, summary, drop_channels=drop_ids, keep_metadata=keep_metadata
                 )
