@@ -177,11 +177,16 @@ class Url:
 
     def is_file(self) -> bool:
         """Return whether an object is at the URL."""
+        if self.scheme in READ_ONLY:
+            return exists(self)
         with _failing(self, "reach"):
             return bool(_fs(self).isfile(_fs_path(self)))
 
     def is_dir(self) -> bool:
-        """Return whether the URL is a bucket or holds objects below it."""
+        """Return whether the URL is a bucket or holds objects below it (an http(s)://
+        URL names a file: fsspec would fetch and parse the whole body to tell)."""
+        if self.scheme in READ_ONLY:
+            return False
         with _failing(self, "reach"):
             return bool(_fs(self).isdir(_fs_path(self)))
 
@@ -235,6 +240,14 @@ def exists(loc: Location) -> bool:
     """Return whether a file or folder (an object, or objects below a prefix) is there."""
     if isinstance(loc, Path):
         return loc.exists()
+    if loc.scheme in READ_ONLY:  # fsspec's exists GETs the whole body: ask for its head
+        try:
+            stat(loc)
+        except StorageError as err:
+            if isinstance(err.__cause__, FileNotFoundError):
+                return False
+            raise
+        return True
     with _failing(loc, "reach"):
         return bool(_fs(loc).exists(_fs_path(loc)))
 
@@ -294,16 +307,17 @@ def check_folder(folder: Location) -> None:
         raise StorageError(f"{folder}: bucket {bucket} does not exist (or is not visible)")
 
 
-def open_read(loc: Location) -> BinaryIO:
+def open_read(loc: Location, *, block_size: int = READ_BLOCK) -> BinaryIO:
     """Open a file for reading, seekable; an object is read by range requests through a
-    read-ahead cache of READ_BLOCK bytes. StorageError (missing, denied, unreachable)."""
+    read-ahead cache of `block_size` bytes (a read fetches what it asks for and that
+    much more). StorageError (missing, denied, unreachable)."""
     if isinstance(loc, Path):
         try:
             return loc.open("rb")
         except OSError as err:
             raise StorageError(f"cannot read {loc}: {err.strerror}") from err
     with _failing(loc, "read"):
-        f = _fs(loc).open(_fs_path(loc), "rb", block_size=READ_BLOCK, cache_type="readahead")
+        f = _fs(loc).open(_fs_path(loc), "rb", block_size=block_size, cache_type="readahead")
     return _Reading(f, loc)  # type: ignore[return-value]
 
 

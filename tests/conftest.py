@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import os
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 from typing import NoReturn, TypeVar
@@ -15,6 +16,7 @@ import numpy.typing as npt
 import pytest
 from google.protobuf.message import Message
 from mcap.reader import make_reader
+from storage_servers import S3Server
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 KITTI = DATA / "kitti"
@@ -145,3 +147,25 @@ def both_cameras_0052(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("both_0052") / "d0052.mcap"
     convert(DRIVE_0052, out, ConvertOptions(cameras=("00", "02")))
     return out
+
+
+@pytest.fixture(scope="session")
+def s3(tmp_path_factory: pytest.TempPathFactory) -> Iterator[S3Server]:
+    """moto's S3 server, its own process on 127.0.0.1, with a bucket `fleet`; this
+    process's environment points botocore at it (AWS_ENDPOINT_URL, test credentials)
+    while the session lasts, as a user's would."""
+    require_module("s3fs", "s3fs is not installed (pip install 'mcapfuse[s3]')")
+    require_module("moto.server", "moto's server is not installed (pip install 'moto[server]')")
+
+    with S3Server(tmp_path_factory.mktemp("moto") / "moto.log") as server:
+        saved = {k: os.environ.get(k) for k in server.env}
+        os.environ.update(server.env)
+        server.client().create_bucket(Bucket="fleet")
+        try:
+            yield server
+        finally:
+            for key, value in saved.items():
+                if value is None:
+                    os.environ.pop(key, None)
+                else:
+                    os.environ[key] = value

@@ -15,12 +15,15 @@ from mcap.records import Channel, Message, Schema
 from mcap.summary import Summary
 
 from ..errors import RecordingError
-from ..storage import Location, Url, location, open_read
+from ..storage import READ_BLOCK, Location, Url, location, open_read
 from .mcapwriter import MCAP0_MAGIC
 
 __all__ = ["messages_in_order", "open_binary", "prefetch", "read_summary", "resolve_input"]
 
 T = TypeVar("T")
+
+# Bytes the look at a URL's first bytes (its magic) fetches: not a whole read-ahead block.
+HEAD_BLOCK = 64 * 1024
 
 
 @overload
@@ -52,7 +55,7 @@ def resolve_input(path: Location | str) -> Location:
                 "(ros2 bag convert, or rosbags-convert --dst-storage mcap)"
             )
         raise RecordingError(f"{path} is a folder with no .mcap file; expected an MCAP recording")
-    with open_binary(path) as f:
+    with open_binary(path, block_size=HEAD_BLOCK) as f:
         head = f.read(13)
     if head.startswith(b"#ROSBAG V2.0"):
         raise RecordingError(
@@ -63,15 +66,16 @@ def resolve_input(path: Location | str) -> Location:
     return path
 
 
-def open_binary(path: Location) -> BinaryIO:
-    """Open a file (a path or a URL: range requests, bounded memory) for reading;
-    RecordingError or StorageError when it cannot be read."""
+def open_binary(path: Location, *, block_size: int = READ_BLOCK) -> BinaryIO:
+    """Open a file for reading: a path, or a URL read by range requests with a read-ahead
+    of `block_size` bytes (bounded memory). RecordingError or StorageError when it
+    cannot be read."""
     if isinstance(path, Path):
         try:
             return path.open("rb")
         except OSError as err:
             raise RecordingError(f"cannot read {path}: {err.strerror}") from err
-    return open_read(path)
+    return open_read(path, block_size=block_size)
 
 
 def read_summary(f: BinaryIO, path: Location) -> Summary:
