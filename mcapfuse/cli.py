@@ -267,6 +267,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
+    if not isinstance(args.output, Path):
+        raise UsageError(f"demo writes a local folder; {args.output} is a URL")
     run_demo(args.output, frames=args.frames, force=args.force)
     return 0
 

@@ -46,6 +46,7 @@ from .kitti.labels import ObjectLabel
 from .kitti.oxts import OxtsPacket
 from .recording import build
 from .recording.writer import COMPRESSIONS, Compression, McapOutput, check_output
+from .storage import Location, location
 from .types import FloatArray, Transform
 from .validate import check_choice, check_flag, check_frames, check_int, check_text, fail
 
@@ -123,7 +124,7 @@ class ConvertOptions:
 class ConvertSummary:
     """What a conversion wrote."""
 
-    output: Path
+    output: Location
     format: str
     frames: int
     messages: dict[str, int] = field(default_factory=dict)
@@ -452,14 +453,14 @@ def _select_frames(src: KittiSource, frames: tuple[int | None, int | None]) -> l
 
 
 def convert(
-    src_path: Path, out: Path, options: ConvertOptions = ConvertOptions()
+    src_path: Path, out: Location | str, options: ConvertOptions = ConvertOptions()
 ) -> ConvertSummary:
     """Convert a KITTI folder to MCAP; docs/design.md lists the channels written.
 
     Raises McapfuseError subclasses (nothing is written) on bad input; prints warnings
     for data that is odd but usable.
     """
-    src_path, out = Path(src_path), Path(out)
+    src_path, out = Path(src_path), location(out)  # the output may be a URL
     check_output(out, force=options.force, inputs=(src_path,))
     src = open_source(src_path, format=options.format, sequence=options.sequence)
     for message in src.warnings:

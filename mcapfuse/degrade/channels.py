@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from mcap.summary import Summary
 
@@ -77,7 +76,7 @@ class DegradeOptions:
 class DegradeSummary:
     """What a degrade pass did."""
 
-    output: Path
+    output: Location
     frame_clock: str
     lidar_topic: str | None
     camera_topics: tuple[str, ...]

@@ -25,14 +25,13 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Sequence
-from pathlib import Path
 
 from .. import __version__
 from ..console import warn
 from ..errors import UsageError
 from ..messages import GROUND_TRUTH_TOPIC
 from ..recording.pipeline import finish_output, open_output, open_recording, run
-from ..storage import Location
+from ..storage import Location, location
 from ..validate import frames_text
 from .channels import (
     Channels,
@@ -73,7 +72,9 @@ def _run_metadata(
     }
 
 
-def degrade(input_path: Path, out: Path, options: DegradeOptions) -> DegradeSummary:
+def degrade(
+    input_path: Location | str, out: Location | str, options: DegradeOptions
+) -> DegradeSummary:
     """Write `out`: the recording with the conditions applied to frames A:B, and labels.
 
     Raises McapfuseError subclasses on bad input or options (UsageError, RecordingError,
@@ -81,7 +82,7 @@ def degrade(input_path: Path, out: Path, options: DegradeOptions) -> DegradeSumm
     """
     started = time.perf_counter()
     specs = specs_of(options)  # DegradeOptions checked them: this parses the text ones
-    out = Path(out)
+    out = location(out)
     with open_recording(input_path, out, force=options.force) as rec:
         channels = select(rec.summary, rec.path, options, specs)
         summary = DegradeSummary(out, channels.clock, channels.lidar, channels.cameras)

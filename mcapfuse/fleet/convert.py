@@ -11,6 +11,7 @@ from typing import Any
 from ..console import is_quiet
 from ..convert import ConvertOptions
 from ..errors import UsageError
+from ..storage import Location
 from .batch import Batch, BatchSummary, describe_error, outcome
 from .cluster import ClusterOptions, connect, dashboard
 from .inputs import KittiUnit, find_kitti
@@ -19,7 +20,7 @@ from .tasks import ConvertJob, Done, convert_recording, recorded
 __all__ = ["fleet_convert"]
 
 
-def _current(output: Path, unit: KittiUnit, options: ConvertOptions) -> bool:
+def _current(output: Location, unit: KittiUnit, options: ConvertOptions) -> bool:
     """Return whether `output` is complete and was converted from `unit` with `options`."""
     kitti, run = recorded(output, "kitti"), recorded(output, "mcapfuse.run")
     if kitti is None or run is None or kitti.get("source") != unit.path.name:
@@ -42,7 +43,7 @@ def _current(output: Path, unit: KittiUnit, options: ConvertOptions) -> bool:
 
 
 def fleet_convert(
-    root: Path, out_dir: Path, options: ConvertOptions, cluster: ClusterOptions
+    root: Path, out_dir: Location, options: ConvertOptions, cluster: ClusterOptions
 ) -> BatchSummary:
     """Convert every KITTI unit under `root` into out_dir/<name>.mcap; skip those done."""
     units = find_kitti(root)

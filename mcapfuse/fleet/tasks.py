@@ -83,7 +83,7 @@ class ConvertJob:
 
     name: str
     input: Path
-    output: Path
+    output: Location
     options: ConvertOptions
 
 

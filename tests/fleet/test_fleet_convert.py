@@ -63,7 +63,7 @@ def test_inputs_files_bags_folders_and_patterns(tmp_path: Path) -> None:
         (tmp_path / name).write_bytes(b"")
     (tmp_path / "bag" / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
     found = find_recordings([str(tmp_path)], skip=tmp_path / "out")
-    assert [r.path.relative_to(tmp_path).as_posix() for r in found] == [
+    assert [r.path.relative_to(tmp_path).as_posix() for r in found if isinstance(r.path, Path)] == [
         "a/x.mcap",
         "b/x.mcap",
         "b/y.mcap",

@@ -20,6 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import DRIVE_0052, require
 from storage_servers import RangeServer, S3Server
 
 from mcapfuse.cli import main
@@ -53,10 +54,21 @@ def get(s3: S3Server, key: str) -> bytes:
 
 
 @pytest.fixture(scope="module")
+def clean_0052(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The first 10 real frames of drive 0052, colour camera only (quick to fuse)."""
+    from mcapfuse.convert import ConvertOptions, convert
+
+    require(DRIVE_0052)
+    out = tmp_path_factory.mktemp("short_0052") / "clean.mcap"
+    convert(DRIVE_0052, out, ConvertOptions(cameras=("02",), frames=(0, 10)))
+    return out
+
+
+@pytest.fixture(scope="module")
 def fused(
     s3: S3Server, clean_0052: Path, tmp_path_factory: pytest.TempPathFactory
 ) -> dict[str, Path]:
-    """Drive 0052 fused locally, and from s3://fleet/in/ into s3://fleet/out/."""
+    """Frames 0-9 of drive 0052 fused locally, and from s3://fleet/in/ into s3://fleet/out/."""
     local = tmp_path_factory.mktemp("local") / "d52_fused.mcap"
     assert run(["fuse", str(clean_0052), "-o", str(local), "--quiet"])[0] == 0
     # The same file name as the local input: the run record names it.
@@ -107,7 +119,7 @@ def test_https_reads_by_range_requests(fused: dict[str, Path], tmp_path: Path) -
         assert code == 0
         assert listed == run(["fuse", str(fused["local"]), "--list"])[1]
         # The channels come from the footer and summary: a few range requests, a small
-        # part of the file (95 MB), not the file.
+        # part of the file (24 MB), not the file.
         assert 0 < server.ranges <= 8
         assert server.sent < 2 * 4 * 1024 * 1024 < fused["local"].stat().st_size
         code, remote, _ = run(["report", url, "--json"])
@@ -204,8 +216,9 @@ KILLED_CHILD = textwrap.dedent(
 
 def test_killed_mid_upload_leaves_no_object(s3: S3Server, clean_0052: Path) -> None:
     key = "out/killed.mcap"
+    argv = ["fuse", str(clean_0052), "-o", f"s3://fleet/{key}", "--workers", "1"]
     child = subprocess.Popen(
-        [sys.executable, "-c", KILLED_CHILD, "fuse", str(clean_0052), "-o", f"s3://fleet/{key}"],
+        [sys.executable, "-c", KILLED_CHILD, *argv],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
