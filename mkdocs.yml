@@ -24,6 +24,7 @@ nav:
   - Evaluate: evaluate.md
   - Viewer and live: viewer.md
   - Fleets: fleets.md
+  - Object storage: storage.md
   - Performance: performance.md
   - Design and contract: design.md
 validation:
