@@ -71,8 +71,10 @@ ATTEMPTS = 2
 # Bytes a read fetches ahead (one range request each): bounds a reader's memory.
 READ_BLOCK = 4 * 1024 * 1024
 # Bytes of an upload held in memory before they go out as one part (S3's minimum
-# part is 5 MiB): bounds a writer's memory.
+# part is 5 MiB; 10,000 parts of 8 MiB: outputs up to 78 GiB): bounds a writer's memory.
 UPLOAD_BLOCK = 8 * 1024 * 1024
+# Bytes copied at a time from the temporary file into the upload's buffer.
+COPY_BLOCK = 1024 * 1024
 # Schemes served over HTTP: read-only (no listing, no writes).
 READ_ONLY = frozenset({"http", "https"})
 # The extra that installs each scheme's library.
@@ -343,7 +345,7 @@ class Upload:
             with _failing(self.path, "write"):
                 out = _fs(self.path).open(_fs_path(self.path), "wb", block_size=UPLOAD_BLOCK)
                 try:
-                    shutil.copyfileobj(self.file, out, UPLOAD_BLOCK)
+                    shutil.copyfileobj(self.file, out, COPY_BLOCK)
                 except BaseException:
                     out.discard()  # abort a multipart upload: no object, no parts kept
                     raise

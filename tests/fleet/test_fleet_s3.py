@@ -78,6 +78,7 @@ def test_outputs_report_and_model_are_in_the_bucket(
     assert s3_fleet["code"] == fleet_run["code"] == 1
     assert s3.keys(BUCKET, "fleet-out/") == [f"fleet-out/{n}" for n in sorted(OUTPUTS + REPORT)]
     assert s3.client().list_multipart_uploads(Bucket=BUCKET).get("Uploads", []) == []
+    assert not Path("s3:").exists()  # the URL was never taken for a local folder
     remote = json.loads(get(s3, "fleet-out/fleet.json", s3_fleet["tmp"]).read_text())
     local = json.loads((fleet_run["out"] / "fleet.json").read_text())
     assert remote["totals"] == local["totals"]

@@ -251,6 +251,15 @@ def test_local_runs_do_not_import_the_storage_libraries(clean_0052: Path) -> Non
     assert out.stdout.strip().splitlines()[-1] == "[]"
 
 
+def test_a_scheme_without_its_library_names_the_extra(tmp_path: Path) -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("gcsfs") is not None:
+        pytest.skip("gcsfs is installed here: the message for its absence cannot be seen")
+    one_error_line(["fuse", "gs://bucket/d.mcap", "-o", str(tmp_path / "x.mcap")], "mcapfuse[gcs]")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_urls_keep_their_slashes_and_name_like_paths() -> None:
     url = location("s3://fleet/in/d52.mcap")
     assert isinstance(url, Url) and str(url) == "s3://fleet/in/d52.mcap"  # not s3:/fleet/...
