@@ -8,7 +8,7 @@ model fitted on the recording itself) in a fresh process, twice: local input and
 output, then s3:// input and output. Each child's peak RSS is sampled from /proc
 (bench/_common.run_peak_rss). Prints both and their ratio (the issue asks <= 1.3x).
 
-    python bench/storage.py [--frames 100] [--tmp DIR]
+    python bench/object_storage.py [--frames 100] [--tmp DIR]
 """
 
 from __future__ import annotations
