@@ -348,6 +348,7 @@ class Upload:
                     shutil.copyfileobj(self.file, out, COPY_BLOCK)
                 except BaseException:
                     out.discard()  # abort a multipart upload: no object, no parts kept
+                    out.closed = True  # so that closing it (even by the GC) uploads nothing
                     raise
                 out.close()  # the single PUT, or the multipart upload's completion
         finally:

@@ -236,6 +236,28 @@ def test_killed_mid_upload_leaves_no_object(s3: S3Server, clean_0052: Path) -> N
         s3.client().abort_multipart_upload(Bucket=BUCKET, Key=u["Key"], UploadId=u["UploadId"])
 
 
+def test_a_failed_upload_is_aborted(s3: S3Server, monkeypatch: pytest.MonkeyPatch) -> None:
+    """An upload that fails after its first part leaves no object and no parts."""
+    import gc
+    import shutil
+
+    from mcapfuse import storage
+    from mcapfuse.atomic import write_atomic
+    from mcapfuse.errors import StorageError
+
+    def two_parts_then_fail(src: io.BufferedIOBase, dst: io.BufferedIOBase, n: int = 0) -> None:
+        dst.write(src.read(2 * storage.UPLOAD_BLOCK))  # the first part goes up
+        raise OSError("the disk went away")
+
+    monkeypatch.setattr(shutil, "copyfileobj", two_parts_then_fail)
+    key = "out/failed.bin"
+    with pytest.raises(StorageError, match=f"s3://fleet/{key}.*the disk went away"):
+        write_atomic(location(f"s3://fleet/{key}"), b"x" * (3 * storage.UPLOAD_BLOCK))
+    gc.collect()  # an fsspec file closed by the collector must upload nothing either
+    assert s3.keys(BUCKET, key) == []
+    assert s3.client().list_multipart_uploads(Bucket=BUCKET).get("Uploads", []) == []
+
+
 def test_local_runs_do_not_import_the_storage_libraries(clean_0052: Path) -> None:
     code = (
         "import sys; from mcapfuse.cli import main; main(['fuse', sys.argv[1], '--list']); "
