@@ -397,9 +397,6 @@ class _Reading:
     def __exit__(self, *exc: object) -> None:
         self._f.close()
 
-    def __iter__(self) -> Iterator[bytes]:
-        return iter(self._f)
-
 
 def _fs_path(url: Url) -> str:
     """Return the path fsspec's file system of the URL takes (HTTP: the whole URL)."""
