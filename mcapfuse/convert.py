@@ -20,6 +20,7 @@ import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
@@ -314,6 +315,8 @@ def _scene_update(time_ns: int, labels: list[ObjectLabel], T_velo_cam0: FloatArr
                 timestamp=build.timestamp(time_ns),
                 frame_id=LIDAR_FRAME,
                 id=ident,
+                # The class, for the boxes fuse draws in each camera (recording/decode/boxes.py).
+                metadata=[KeyValuePair(key="label", value=label.type)],
                 cubes=[
                     CubePrimitive(
                         pose=Pose(

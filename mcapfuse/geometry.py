@@ -21,6 +21,7 @@ from .types import CameraModel, FloatArray, Transform
 __all__ = [
     "Projection",
     "TransformTree",
+    "camera_pixels",
     "homogeneous",
     "matrix_from_transform",
     "project_points",
@@ -270,18 +271,38 @@ def project_points(
             R[1, 0] * xf + R[1, 1] * yf + R[1, 2] * zf + t[1],
             zc[front],
         )
-        if lens is not None:
-            in_field: npt.NDArray[np.bool_] | bool
-            u, v, in_field = _distorted_pixels(cam, camera.K, lens)
-        else:
-            P = camera.P if np.any(camera.P) else np.hstack([camera.K, np.zeros((3, 1))])
-            w = P[2, 0] * cam[0] + P[2, 1] * cam[1] + P[2, 2] * cam[2] + P[2, 3]
-            u = (P[0, 0] * cam[0] + P[0, 1] * cam[1] + P[0, 2] * cam[2] + P[0, 3]) / w
-            v = (P[1, 0] * cam[0] + P[1, 1] * cam[1] + P[1, 2] * cam[2] + P[1, 3]) / w
-            in_field = True
+        u, v, in_field = _pixels(cam, camera, lens)
         inside = in_field & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
     uv_in = np.stack([u[inside], v[inside]], axis=1)
     return Projection(index=front[inside], uv=uv_in, depth_m=cam[2][inside], front=front)
+
+
+def camera_pixels(
+    xyz_cam: npt.ArrayLike, camera: CameraModel
+) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """Return the (N, 2) pixels of (N, 3) camera-frame points with Z > 0, as
+    `project_points` computes them, and which lie in the lens's valid field (wherever
+    they land in the image plane). Raises CalibrationError as `project_points` does."""
+    pts = np.asarray(xyz_cam, dtype=np.float64).reshape(-1, 3)
+    cam = (pts[:, 0], pts[:, 1], pts[:, 2])
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        u, v, in_field = _pixels(cam, camera, lens_for(camera))
+    return np.stack([u, v], axis=1), np.broadcast_to(in_field, u.shape).copy()
+
+
+def _pixels(
+    cam: tuple[FloatArray, FloatArray, FloatArray], camera: CameraModel, lens: Lens | None
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_] | bool]:
+    """Return the pixels (u, v) of camera-frame points (X, Y, Z > 0) and which lie in the
+    valid field: through the lens and K with distortion, else through P (K when P is
+    all zero), whose field is the whole half-space."""
+    if lens is not None:
+        return _distorted_pixels(cam, camera.K, lens)
+    P = camera.P if np.any(camera.P) else np.hstack([camera.K, np.zeros((3, 1))])
+    w = P[2, 0] * cam[0] + P[2, 1] * cam[1] + P[2, 2] * cam[2] + P[2, 3]
+    u = (P[0, 0] * cam[0] + P[0, 1] * cam[1] + P[0, 2] * cam[2] + P[0, 3]) / w
+    v = (P[1, 0] * cam[0] + P[1, 1] * cam[1] + P[1, 2] * cam[2] + P[1, 3]) / w
+    return u, v, True
 
 
 def _distorted_pixels(

@@ -6,8 +6,8 @@ react-mosaic tree of `{direction, first, second, splitPercentage}` whose leaves 
 panel ids), `globalVariables`, `userNodes` and `playbackConfig` (without it, Lichtblick
 opening a layout by URL keeps its default layout, silently). A panel id is
 `"<PanelType>!<suffix>"`; the type picks the panel. The types are the ids both
-viewers register in their panel catalogues ("Image", "3D", "Plot", "RawMessages", and
-"RosOut" for the Log panel: the legacy id both keep; "Log" is only the name of the newer
+viewers register in their panel catalogues ("Image", "3D", "Plot", "RawMessages", "Table",
+and "RosOut" for the Log panel: the legacy id both keep; "Log" is only the name of the newer
 Foxglove format). Suffixes here are hashes of the panel's role and topic, so the same
 recording always gives the same bytes.
 
@@ -47,7 +47,7 @@ from .validate import check_flag
 
 __all__ = ["PANEL_TYPES", "PLOTS", "LayoutOptions", "build_layout", "write_layout"]
 
-PANEL_TYPES = ("Image", "3D", "Plot", "RawMessages", "RosOut")
+PANEL_TYPES = ("Image", "3D", "Plot", "RawMessages", "RosOut", "Table")
 """The panel type ids the layout uses: each in Lichtblick's and Foxglove's catalogue."""
 
 
@@ -187,6 +187,12 @@ def _point_cloud_settings() -> dict[str, Any]:
     }
 
 
+def _colored_settings() -> dict[str, Any]:
+    # The camera's own colours (fields red, green, blue, alpha: the panel's "RGBA
+    # (separate fields)" mode), drawn larger than the scan's points they lie on.
+    return {"visible": True, "pointSize": 4, "colorMode": "rgba-fields"}
+
+
 def _scene_settings() -> dict[str, Any]:
     # With transform topics in the data, the viewer advises (once per 3D or Image panel)
     # preloading them, so that a transform is known at every time, seeking included. Set
@@ -311,11 +317,12 @@ def build_layout(path: Path) -> dict[str, Any]:
                     else f"{cam}: camera ({lens} lens: the viewer cannot project the LiDAR; "
                     "fuse with --views points)"
                 )
+            boxes = [topics["boxes"]] if rec.has(topics["boxes"]) else []
             panel = _image_panel(
                 title,
                 image,
                 calibration=calib,
-                annotations=[topics["points"]] if ours else [],
+                annotations=([topics["points"]] if ours else []) + boxes,
                 scene_topics=lidar_scene if calib and not ours else {},
             )
             row.append(add("Image", "camera", image, panel))
@@ -338,8 +345,18 @@ def build_layout(path: Path) -> dict[str, Any]:
             raw_panels.append(
                 add("RawMessages", "metrics", topics["metrics"], _titled(raw, f"{cam}: metrics"))
             )
+        if rec.has(topics["objects"]):
+            # One row per box in view: its points in the box and in the camera, its distance.
+            table = {"topicPath": f"{topics['objects']}.objects"}
+            raw_panels.append(
+                add("Table", "objects", topics["objects"], _titled(table, f"{cam}: objects"))
+            )
 
     scene: dict[str, Any] = dict(lidar_scene)
+    for cam in rec.cameras:
+        colored = output_topics(cam)["colored_points"]
+        if rec.has(colored):
+            scene[colored] = _colored_settings()
     for topic in [*transforms, *calibrations]:
         scene[topic] = (
             {"visible": True, "distance": 1.0} if topic in calibrations else {"visible": True}

@@ -20,6 +20,7 @@ import numpy as np
 
 from .atomic import save_figure, write_atomic
 from .errors import RecordingError
+from .report_objects import ObjectTable, format_objects, object_rows, object_table
 from .validate import check_flag, fail
 
 __all__ = [
@@ -50,6 +51,7 @@ class CameraFrames:
     camera: str
     metrics: list[dict[str, Any]] = field(default_factory=list)
     anomaly: list[dict[str, Any]] = field(default_factory=list)
+    objects: list[dict[str, Any]] = field(default_factory=list)
 
 
 class CoverageTable(TypedDict):
@@ -111,6 +113,7 @@ class CameraSummary(_CameraTables, total=False):
     """
 
     calibration_suspect_frames: list[int]
+    objects: ObjectTable  # for recordings with 3D boxes (report_objects)
 
 
 # {camera: its tables}, as `mcapfuse report` prints them and --json writes them.
@@ -176,11 +179,14 @@ def _drive_fields(row: dict[str, Any]) -> DriveFields:
 
 def summarise(cameras: Sequence[CameraFrames]) -> Summary:
     """Return {camera: {"coverage": Table 2, "anomaly": Table 3 or None}}."""
-    return {
-        c.camera: {"coverage": _table2(c.metrics), "anomaly": _table3(c.anomaly)}
-        for c in cameras
-        if c.metrics
-    }
+    out: Summary = {}
+    for c in cameras:
+        if c.metrics:
+            out[c.camera] = {"coverage": _table2(c.metrics), "anomaly": _table3(c.anomaly)}
+            objects = object_table(c.objects)
+            if objects is not None:
+                out[c.camera]["objects"] = objects
+    return out
 
 
 def message_fields(msg: Any) -> dict[str, Any]:
@@ -207,7 +213,7 @@ class FusedRecording:
     labels: dict[int, dict[str, float]] = field(default_factory=dict)
 
 
-_ROW_SCHEMAS = ("mcapfuse.FusionMetrics", "mcapfuse.AnomalyScore")
+_ROW_SCHEMAS = ("mcapfuse.FusionMetrics", "mcapfuse.AnomalyScore", "mcapfuse.ObjectMetrics")
 
 
 def read_fused(path: Path) -> FusedRecording:
@@ -255,11 +261,11 @@ def read_fused(path: Path) -> FusedRecording:
                 continue
             camera = channel.topic.split("/")[2]
             cam = cams.setdefault(camera, CameraFrames(camera))
-            rows = (
-                cam.metrics
-                if schema is not None and schema.name == _ROW_SCHEMAS[0]
-                else cam.anomaly
-            )
+            name = schema.name if schema is not None else ""
+            if name == _ROW_SCHEMAS[2]:
+                cam.objects.append(object_rows(message_fields(msg)))
+                continue
+            rows = cam.metrics if name == _ROW_SCHEMAS[0] else cam.anomaly
             rows.append(message_fields(msg))
     if not cams:
         raise RecordingError(
@@ -268,6 +274,7 @@ def read_fused(path: Path) -> FusedRecording:
     for cam in cams.values():
         cam.metrics.sort(key=lambda r: r["frame_index"])
         cam.anomaly.sort(key=lambda r: r["frame_index"])
+        cam.objects.sort(key=lambda r: r["frame_index"])
     return FusedRecording([cams[k] for k in sorted(cams)], labels)
 
 
@@ -346,6 +353,8 @@ def format_tables(summary: Summary) -> str:
                     ]
                 )
             )
+        if "objects" in s:
+            blocks.append(format_objects(camera, s["objects"]))
     return "\n\n".join(blocks)
 
 

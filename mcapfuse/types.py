@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Calibration", "CameraModel", "Image", "PointCloud", "Transform"]
+__all__ = ["Box3D", "Boxes", "Calibration", "CameraModel", "Image", "PointCloud", "Transform"]
 
 FloatArray = npt.NDArray[np.floating[Any]]
 
@@ -117,3 +117,28 @@ class Calibration:
 
     timestamp_ns: int
     model: CameraModel
+
+
+@dataclass(frozen=True, eq=False)
+class Box3D:
+    """A labelled 3D box: the box's pose in `frame_id` and its full extent along its axes.
+
+    `pose` (4, 4) maps box coordinates (origin at the box's centre) to `frame_id`; `size`
+    (3,) metres along the box's x, y, z; `colour` (r, g, b) in [0, 1], the recording's
+    own colour for it where it gives one, else None.
+    """
+
+    id: str
+    label: str
+    frame_id: str
+    pose: FloatArray
+    size: FloatArray
+    colour: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Boxes:
+    """The boxes of one message (a SceneUpdate, a Detection3DArray) and its stamp (ns)."""
+
+    timestamp_ns: int
+    boxes: tuple[Box3D, ...]

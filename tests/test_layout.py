@@ -176,6 +176,9 @@ def test_full_file_with_two_cameras(fused_files: dict[str, Path]) -> None:
     (three_d,) = _panels(layout, "3D")
     assert {"/kitti/velo/points", "/tf"} <= set(three_d["topics"])
     assert {f"/kitti/{cam}/calibration" for cam in CAMERAS} <= set(three_d["topics"])  # frustums
+    for cam in CAMERAS:  # in the camera's colours: the fields red, green, blue, alpha
+        colored = three_d["topics"][f"/fusion/{cam}/colored_points"]
+        assert colored["colorMode"] == "rgba-fields" and colored["visible"] is True
     assert [c["topicToRender"] for c in _panels(layout, "RosOut")] == [EVENTS_TOPIC]
     raw = sorted(c["topicPath"] for c in _panels(layout, "RawMessages"))
     assert raw == sorted(f"/fusion/{cam}/metrics" for cam in CAMERAS)
@@ -225,7 +228,10 @@ def test_sidecar_file_gets_only_the_fused_channels(fused_files: dict[str, Path])
     layout = build_layout(fused_files["sidecar"])
     images = sorted(c["imageMode"]["imageTopic"] for c in _panels(layout, "Image"))
     assert images == sorted(f"/fusion/{c}/{k}" for c in CAMERAS for k in ("depth", "overlay"))
-    assert not _panels(layout, "3D")  # no point cloud, transforms or calibration in a sidecar
+    # No point cloud, transforms or calibration in a sidecar: its 3D panel shows the
+    # coloured points alone (in the LiDAR's frame, which the recording beside it has).
+    (three_d,) = _panels(layout, "3D")
+    assert set(three_d["topics"]) == {f"/fusion/{c}/colored_points" for c in CAMERAS}
     assert not _panels(layout, "RosOut")  # 4 frames: no anomaly model, so no events
     plots = _panels(layout, "Plot")  # no scores: no score plot
     assert [p["lichtblickPanelTitle"] for p in plots] == [s.title for s in PLOTS[:2]]

@@ -15,7 +15,9 @@ from mcapfuse import messages
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("name", ["FusionMetrics", "AnomalyScore", "DegradationLabel"])
+@pytest.mark.parametrize(
+    "name", ["FusionMetrics", "AnomalyScore", "DegradationLabel", "ObjectMetrics"]
+)
 def test_generated_code_matches_the_proto(name: str, tmp_path: Path) -> None:
     require_module("grpc_tools", "pip install grpcio-tools")
     out = tmp_path / "set.pb"

@@ -189,6 +189,8 @@ def _window_read(
 def _declare(sink: Sink, disc: Discovery, options: FuseOptions) -> None:
     """Declare the fused channels now, so live clients subscribe before the data."""
     kinds = (*options.render.views, "metrics", "anomaly")
+    if disc.box_topics:
+        kinds = (*kinds, "boxes", "objects")
     for cam in disc.cameras:
         for key in kinds:
             sink.declare(output_topics(cam.name)[key], OUTPUT_TYPES[key])
@@ -199,6 +201,8 @@ def _warn_about(path: Path, fuser: FusePass, options: FuseOptions) -> None:
     """Warn about the messages left out and the frames not fused, per camera."""
     for topic, n in fuser.bad_messages.items():
         warn(f"{path}: {n} malformed messages on {topic} left out ({fuser.bad_reasons[topic]})")
+    for line in fuser.boxes.warnings():
+        warn(f"{path}: {line}")
     for c in fuser.summary.values():
         if c.unpaired:
             near = (

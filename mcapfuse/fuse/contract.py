@@ -11,9 +11,10 @@ from __future__ import annotations
 
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 
 from ..fusion.frame import DEFAULT_VIEWS, VIEWS
-from ..messages import AnomalyScore, FusionMetrics
+from ..messages import AnomalyScore, FusionMetrics, ObjectMetrics
 from ..recording.writer import usable_cores
 
 __all__ = [
@@ -38,6 +39,10 @@ OUTPUT_TYPES: dict[str, type] = {
     "depth": CompressedImage,
     "panel": CompressedImage,
     "points": ImageAnnotations,
+    "colored_points": PointCloud,
+    # Written for recordings with 3D boxes (fuse/objects.py), whatever the views.
+    "boxes": ImageAnnotations,
+    "objects": ObjectMetrics,
     "metrics": FusionMetrics,
     "anomaly": AnomalyScore,
 }
@@ -46,7 +51,7 @@ OUTPUT_TYPES: dict[str, type] = {
 def output_topics(camera: str) -> dict[str, str]:
     """Return the topics of the fused channels of camera `camera` (docs/design.md)."""
     base = f"/fusion/{camera}"
-    return {k: f"{base}/{k}" for k in ("overlay", "depth", "panel", "points", "metrics", "anomaly")}
+    return {k: f"{base}/{k}" for k in OUTPUT_TYPES}
 
 
 def default_workers() -> int:

@@ -44,8 +44,9 @@ from ..recording.sink import Sink
 from ..recording.window import TimeWindow
 from ..report import message_fields
 from ..sync import LAG_LIMIT_NS, Decision, Pairing
-from ..types import Calibration, CameraModel, Image, PointCloud
+from ..types import Boxes, Calibration, CameraModel, Image, PointCloud
 from .contract import OUTPUT_TYPES, default_workers, output_topics
+from .objects import BoxHistory, object_metrics
 from .pool import FramePool
 from .results import CameraSummary, FusedFrame, FuseOptions, Unscored
 from .scoring import load_checked, score_anomalies
@@ -72,8 +73,9 @@ class _PendingImage:
 
 
 def needed_topics(disc: Discovery) -> list[str]:
-    """Return the topics the pass itself reads: LiDAR, images, calibrations, transforms."""
-    topics = {disc.lidar_topic, *disc.transform_topics}
+    """Return the topics the pass itself reads: LiDAR, images, calibrations, transforms,
+    boxes."""
+    topics = {disc.lidar_topic, *disc.transform_topics, *disc.box_topics}
     topics |= {c.image_topic for c in disc.cameras}
     topics |= {c.topic for c in disc.channels if c.kind == "calibration"}
     return sorted(topics)
@@ -144,6 +146,7 @@ class FusePass:
         self.bad_messages: dict[str, int] = {}
         self.bad_reasons: dict[str, str] = {}
         self.frames: FramePool[_PendingImage] = FramePool(options.workers or default_workers())
+        self.boxes = BoxHistory(disc.box_topics, self.max_sync_ns)
 
     def close(self) -> None:
         """Stop the workers and remove the shared memory (see FramePool.close)."""
@@ -171,7 +174,7 @@ class FusePass:
     def decoded_topics(self) -> set[str]:
         """Return the topics whose messages `feed` wants decoded."""
         return {self.disc.lidar_topic, *self.image_topics, *self.disc.transform_topics} | (
-            self.calib_topics
+            self.calib_topics | set(self.disc.box_topics)
         )
 
     def feed(self, schema: Schema | None, channel: Channel, message: Message, decoded: Any) -> None:
@@ -204,6 +207,10 @@ class FusePass:
         elif topic in self.disc.transform_topics:
             for tf in self._decoded(channel, decoded) or []:
                 self.tree.add(tf)
+        elif topic in self.boxes.held:
+            boxes = self._decoded(channel, decoded)
+            if isinstance(boxes, Boxes):
+                self.boxes.add(topic, boxes)
         elif topic in self.calib_topics:
             calib = self._decoded(channel, decoded)
             if isinstance(calib, Calibration):
@@ -279,6 +286,12 @@ class FusePass:
             model=model,
             sync_offset_ms=offset_ms,
             options=self.options.render,
+            lidar_frame=scan.frame_id,
+            boxes=(
+                self.boxes.for_image(p.image.timestamp_ns, scan.frame_id, self.tree)
+                if self.boxes.topics
+                else None
+            ),
         )
         self.frames.submit(p, task, scan)
         while self.frames.full():
@@ -373,13 +386,30 @@ class FusePass:
             **asdict(r.lidar),
             **asdict(r.quality),
         )
-        views = {"overlay": r.overlay, "depth": r.depth, "panel": r.panel, "points": r.points}
+        views = {
+            "overlay": r.overlay,
+            "depth": r.depth,
+            "panel": r.panel,
+            "points": r.points,
+            "colored_points": r.colored_points,
+        }
         t, seq = p.key
         out: list[Serialised | Built] = [
             Serialised(topics[kind], OUTPUT_TYPES[kind], views[kind], t)
             for kind in self.options.render.views
         ]
         out.append(Built(topics["metrics"], metrics, t))
+        if r.objects is not None:
+            out.append(Serialised(topics["boxes"], OUTPUT_TYPES["boxes"], r.boxes, t))
+            objects = object_metrics(
+                r.timestamp_ns,
+                r.frame_index,
+                self.summary[r.camera].image_topic,
+                self.disc.lidar_topic,
+                ", ".join(self.disc.box_topics),
+                r.objects,
+            )
+            out.append(Built(topics["objects"], objects, t))
         self.fused[r.camera].append(FusedFrame(p.key, message_fields(metrics)))
         for i, item in enumerate(out):
             # Keys just after the image's own: fixed at arrival, whatever the workers do.

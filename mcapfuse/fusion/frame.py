@@ -17,7 +17,7 @@ from ..errors import RecordingError, UsageError
 from ..geometry import Projection, project_points
 from ..imaging import decode_image
 from ..messages import timestamp
-from ..types import CameraModel, FloatArray, Image
+from ..types import Box3D, CameraModel, FloatArray, Image
 from ..validate import (
     check_choice,
     check_int,
@@ -36,6 +36,7 @@ from .alignment import (
     scan_lines,
 )
 from .annotations import points_annotation_bytes
+from .colored import colored_points_bytes
 from .colour import (
     COLORMAPS,
     DEFAULT_FAR_M,
@@ -56,6 +57,7 @@ from .metrics import (
     image_quality,
     lidar_quality,
 )
+from .objects import ObjectCount, draw_objects
 from .render import (
     encode_jpeg,
     label_panel,
@@ -76,16 +78,20 @@ __all__ = [
 ]
 
 #: The views a fused frame can hold (`fuse --views`), each a channel `/fusion/C/<view>`:
-#: JPEG images of the overlay, the depth view and the three-panel view, and the points
-#: as foxglove.ImageAnnotations.
-VIEWS = ("overlay", "depth", "panel", "points")
+#: JPEG images of the overlay, the depth view and the three-panel view, the points
+#: as foxglove.ImageAnnotations, and the points the camera sees in its colours as a
+#: foxglove.PointCloud (fusion.colored).
+VIEWS = ("overlay", "depth", "panel", "points", "colored_points")
 #: How far beyond the image (degrees of rotation) depth edges are looked for: the largest
 #: rotation the alignment tries (4 steps of 0.5 degrees) and a scan-line neighbour's
 #: largest gap (1 degree, `depth_discontinuities`), and half a degree to spare.
 ALIGNMENT_MARGIN_DEG = 3.5
 #: The views written by default. The panel repeats the camera, depth and overlay views
 #: (which a layout shows side by side) at 2.6x their size: bench/size.py measures it.
-DEFAULT_VIEWS = ("overlay", "depth", "points")
+#: The coloured points are 16 bytes a point the camera sees (drive 0052: 16,300 a frame,
+#: 260 KB, 192 KB in the zstd chunks, +8.6 % on the fused file), for the one view of the
+#: fusion in 3D: written by default.
+DEFAULT_VIEWS = ("overlay", "depth", "points", "colored_points")
 
 
 #: Largest --point-radius (pixels): a disc of radius r covers (2r + 1)^2 pixels a point.
@@ -179,7 +185,8 @@ class FrameTask:
 
     xyz (N, 3) float32 points in the LiDAR frame, intensity (N,) or None, ring (N,) the
     points' laser numbers (a PointCloud2 "ring" field) or None; T_cam_lidar 4x4 at the
-    image's time.
+    image's time. lidar_frame is the scan's frame_id; boxes, the 3D boxes paired with the
+    image, in the LiDAR frame, or None when the recording has none (fusion.objects).
     """
 
     camera: str
@@ -192,6 +199,8 @@ class FrameTask:
     sync_offset_ms: float
     options: RenderOptions
     ring: npt.NDArray[np.float32] | None = None
+    lidar_frame: str = ""
+    boxes: tuple[Box3D, ...] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -214,6 +223,12 @@ class FrameResult:
     sync_offset_ms: float
     alignment: FloatArray  # (3, 2k+1) edge-alignment scores of rotated extrinsics
     evidence: AlignmentEvidence  # what those scores rest on
+    # foxglove.PointCloud of the coloured points (empty unless the view is asked for).
+    colored_points: bytes = b""
+    # foxglove.ImageAnnotations of the boxes in view, and their counts (the task's
+    # boxes None: empty, and None).
+    boxes: bytes = b""
+    objects: tuple[ObjectCount, ...] | None = None
 
 
 def metric_lines(frame_index: int, m: FrameMetrics, sync_offset_ms: float) -> list[str]:
@@ -256,6 +271,11 @@ def fuse_frame(task: FrameTask) -> FrameResult:
     )
     metrics = frame_metrics(len(task.xyz), proj, n_nonfinite=count_nonfinite(task.xyz))
     stamp = timestamp(task.image.timestamp_ns)
+    colored = b""
+    if "colored_points" in o.views:  # before the views are drawn: the image as decoded
+        colored = colored_points_bytes(
+            task.image.timestamp_ns, task.lidar_frame, task.xyz, proj, image
+        )
 
     def jpeg(view: npt.NDArray[np.uint8] | None) -> bytes:
         if view is None:
@@ -280,6 +300,11 @@ def fuse_frame(task: FrameTask) -> FrameResult:
             max_points=o.annotation_points,
             thickness=o.annotation_thickness,
         )
+    boxes, objects = b"", None
+    if task.boxes is not None:
+        boxes, objects = draw_objects(
+            task.image.timestamp_ns, task.xyz, proj, task.boxes, task.T_cam_lidar, model
+        )
     return FrameResult(
         camera=task.camera,
         frame_index=task.frame_index,
@@ -294,6 +319,9 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         sync_offset_ms=task.sync_offset_ms,
         alignment=alignment,
         evidence=evidence,
+        colored_points=colored,
+        boxes=boxes,
+        objects=objects,
     )
 
 

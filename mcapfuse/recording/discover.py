@@ -71,6 +71,8 @@ class Discovery:
     transform_topics: list[str]
     channels: list[ChannelInfo] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    # Channels of 3D boxes (SceneUpdate, Detection3DArray), drawn in every fused camera.
+    box_topics: list[str] = field(default_factory=list)
 
     def describe(self) -> str:
         """Return a human-readable account of the channels and the choices made."""
@@ -84,6 +86,8 @@ class Discovery:
             calib = cam.calibration_topic or "matched by frame_id at run time"
             lines.append(f"camera {cam.name}: {cam.image_topic}  calibration: {calib}  ({cam.how})")
         lines.append(f"transforms: {', '.join(self.transform_topics) or 'none'}")
+        if self.box_topics:
+            lines.append(f"boxes: {', '.join(self.box_topics)}")
         lines.extend(f"note: {n}" for n in self.notes)
         return "\n".join(lines)
 
@@ -227,4 +231,11 @@ def discover(
         else:
             calib, how = match_calibration(topic, calibs)
         out.append(CameraChannels(name, topic, calib, how))
-    return Discovery(lidar_topic, out, by_kind.get("transforms", []), infos, notes)
+    return Discovery(
+        lidar_topic,
+        out,
+        by_kind.get("transforms", []),
+        infos,
+        notes,
+        box_topics=by_kind.get("boxes", []),
+    )

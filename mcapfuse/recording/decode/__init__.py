@@ -5,16 +5,16 @@ callable taking the reader's `(schema, channel, message)`) or None, and `kind_of
 classifies a channel from the summary alone. Supported, without ROS installed:
 
 - Foxglove protobuf (`protobuf`): PointCloud, CompressedImage, RawImage,
-  CameraCalibration, FrameTransform, FrameTransforms.
+  CameraCalibration, FrameTransform, FrameTransforms, SceneUpdate (its cubes, as boxes).
 - ROS 2 (`cdr`, schemas in `ros2msg`): sensor_msgs PointCloud2, Image, CompressedImage,
-  CameraInfo, and tf2_msgs TFMessage.
+  CameraInfo, tf2_msgs TFMessage, and vision_msgs Detection3DArray.
 - ROS 1 (`ros1`, schemas in `ros1msg`): the same ROS types, when the optional
   mcap-ros1-support package is installed.
 
 Time is integer nanoseconds from the message's own stamp (the log time when the stamp
 is zero). Bad payloads raise RecordingError naming the topic.
 
-By message family: `pointcloud`, `image`, `calibration`, `transforms` (each a
+By message family: `pointcloud`, `image`, `calibration`, `transforms`, `boxes` (each a
 converter per schema from a deserialised message), `common` (times, frames, errors
 they share); the encoding families, the registry and its lookups are here.
 """
@@ -33,7 +33,8 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from ...errors import RecordingError
-from ...types import Calibration, Image, PointCloud, Transform
+from ...types import Boxes, Calibration, Image, PointCloud, Transform
+from .boxes import foxglove_scene_update, ros_detection3d_array
 from .calibration import foxglove_camera_calibration, ros_camera_info
 from .common import topic_error
 from .image import foxglove_compressed_image, foxglove_raw_image, ros_compressed_image, ros_image
@@ -58,10 +59,11 @@ __all__ = [
     "kind_of",
 ]
 
-Kind = Literal["pointcloud", "image", "calibration", "transforms"]
+Kind = Literal["pointcloud", "image", "calibration", "transforms", "boxes"]
 
-Decoded: TypeAlias = PointCloud | Image | Calibration | list[Transform]
-"""What a decoder returns: one frame, or every transform of a transforms message."""
+Decoded: TypeAlias = PointCloud | Image | Calibration | list[Transform] | Boxes
+"""What a decoder returns: one frame, every transform of a transforms message, or the
+boxes of a boxes message."""
 
 
 class Decoder(Protocol):
@@ -132,6 +134,7 @@ _FOXGLOVE: dict[str, tuple[Kind, _Converter]] = {
     "foxglove.CameraCalibration": ("calibration", foxglove_camera_calibration),
     "foxglove.FrameTransform": ("transforms", foxglove_frame_transform),
     "foxglove.FrameTransforms": ("transforms", foxglove_frame_transforms),
+    "foxglove.SceneUpdate": ("boxes", foxglove_scene_update),
 }
 
 # ROS types as (package, type); ROS 2 names them "pkg/msg/Type", ROS 1 "pkg/Type".
@@ -142,6 +145,7 @@ _ROS: dict[tuple[str, str], tuple[Kind, _Converter]] = {
     ("sensor_msgs", "CameraInfo"): ("calibration", ros_camera_info),
     ("tf2_msgs", "TFMessage"): ("transforms", ros_tf_message),
     ("tf", "tfMessage"): ("transforms", ros_tf_message),  # ROS 1 tf, same layout
+    ("vision_msgs", "Detection3DArray"): ("boxes", ros_detection3d_array),
 }
 
 _REGISTRY: dict[tuple[str, str], tuple[Kind, _Converter]] = {
