@@ -21,10 +21,11 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 from conftest import DRIVE_0052, RAW_DATE, imread, read_messages, require
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-from kitti_reference import read_calib
+from kitti_reference import raw_velo_to_image, read_calib
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -82,8 +83,9 @@ def _label_lines(frames: range) -> str:
     return "\n".join(lines) + "\n"
 
 
-def tracking_0052(root: Path, frames: int = FRAMES) -> Path:
-    """Lay out drive 0052's first frames as tracking sequence 0000 with LABELS on each."""
+def tracking_0052(root: Path, frames: int = FRAMES, labelled: range | None = None) -> Path:
+    """Lay out drive 0052's first frames as tracking sequence 0000 with LABELS on each
+    (on those of `labelled` only, when given)."""
     require(DRIVE_0052)
     for sub in ("velodyne/0000", "image_02/0000", "calib", "label_02"):
         (root / sub).mkdir(parents=True)
@@ -97,7 +99,9 @@ def tracking_0052(root: Path, frames: int = FRAMES) -> Path:
             root / "image_02" / "0000" / f"{i:06d}.png",
         )
     _tracking_calib(root / "calib" / "0000.txt")
-    (root / "label_02" / "0000.txt").write_text(_label_lines(range(frames)))
+    (root / "label_02" / "0000.txt").write_text(
+        _label_lines(range(frames) if labelled is None else labelled)
+    )
     return root
 
 
@@ -374,3 +378,61 @@ def test_the_layout_shows_the_boxes_and_the_objects_table(fused: Path) -> None:
     }
     tables = [c for pid, c in panels.items() if pid.startswith("Table!")]
     assert [t["topicPath"] for t in tables] == [f"/fusion/{CAMERA}/objects.objects"]
+
+
+@pytest.fixture(scope="module")
+def two_cameras(both_cameras_0052: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("two_cameras") / "fused.mcap"
+    fuse(
+        both_cameras_0052,
+        out,
+        FuseOptions(workers=1, render=RenderOptions(views=("colored_points",))),
+    )
+    return out
+
+
+@pytest.mark.parametrize(
+    ("cam", "name", "folder"), [("00", "camera_gray_left", "image_00"), ("02", CAMERA, "image_02")]
+)
+def test_each_camera_colours_the_points_it_sees(
+    two_cameras: Path, cam: str, name: str, folder: str
+) -> None:
+    P = raw_velo_to_image(RAW_DATE, cam)  # the devkit's P_rect_0c R_rect_00 Tr_velo_to_cam
+    frames = read_messages(two_cameras, f"/fusion/{name}/colored_points", PointCloud)
+    assert len(frames) == (10 if cam == "00" else 40)
+    for i, (_, cloud) in enumerate(frames[:: len(frames) // 5]):
+        index = i * (len(frames) // 5)
+        xyz = scan(index)
+        h = np.hstack([xyz, np.ones((len(xyz), 1))]) @ P.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = h[:, :2] / h[:, 2:3]
+        seen = (
+            (h[:, 2] > 0)
+            & (uv[:, 0] >= 0)
+            & (uv[:, 0] < WIDTH)
+            & (uv[:, 1] >= 0)
+            & (uv[:, 1] < HEIGHT)
+        )
+        raw = np.frombuffer(cloud.data, np.uint8).reshape(-1, 16)
+        assert np.array_equal(raw[:, :12].copy().view(np.float32), xyz[seen].astype(np.float32))
+        image = imread(DRIVE_0052 / folder / "data" / f"{index:010d}.png")
+        col, row = np.floor(uv[seen, 0]).astype(int), np.floor(uv[seen, 1]).astype(int)
+        assert np.array_equal(raw[:, 12:15], image[row, col][:, ::-1])
+        if cam == "00":  # a grey camera: red = green = blue
+            assert np.array_equal(raw[:, 12], raw[:, 14])
+
+
+def test_boxes_pair_with_the_image_of_their_stamp(tmp_path: Path) -> None:
+    src = tracking_0052(tmp_path / "training", frames=3, labelled=range(1, 2))
+    converted = tmp_path / "tracking.mcap"
+    convert(src, converted, ConvertOptions(sequence="0000"))
+    out = tmp_path / "fused.mcap"
+    fuse(converted, out, FuseOptions(workers=1, render=RenderOptions(views=("points",))))
+    # Frames 0 and 2 are 100 ms from frame 1's boxes (beyond --max-sync-ms 50): none drawn,
+    # but an (empty) message each, for a synchronized panel and a table of every frame.
+    boxes = read_messages(out, f"/fusion/{CAMERA}/boxes", ImageAnnotations)
+    objects = read_messages(out, f"/fusion/{CAMERA}/objects", ObjectMetrics)
+    assert [len(m.points) for _, m in boxes] == [0, len(IN_VIEW), 0]
+    assert [[o.id for o in m.objects] for _, m in objects] == [[], IDS, []]
+    images = read_messages(converted, f"/kitti/{CAMERA}/image", CompressedImage)
+    assert [t for t, _ in boxes] == [t for t, _ in objects] == [t for t, _ in images]
