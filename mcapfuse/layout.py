@@ -135,7 +135,7 @@ def _read(path: Path) -> _Recording:
             camera_images[cam] = found
     lidar = fuse_run.get("lidar_topic")
     if lidar not in schemas:
-        clouds = [t for t, s in schemas.items() if kind_of(s) == "pointcloud"]
+        clouds = [t for t, s in schemas.items() if kind_of(s) == "pointcloud" and not _is_fusion(t)]
         lidar = clouds[0] if len(clouds) == 1 else None
     return _Recording(schemas, lidar, camera_images, cameras, unprojectable)
 

@@ -244,7 +244,10 @@ def test_ring_field_reaches_the_alignment(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("views", "written"),
-    [(None, ("overlay", "depth", "points")), (VIEWS, ("overlay", "depth", "panel", "points"))],
+    [
+        (None, ("overlay", "depth", "points", "colored_points")),
+        (VIEWS, ("overlay", "depth", "panel", "points", "colored_points")),
+    ],
 )
 def test_outputs_follow_the_contract(
     converted: Path, tmp_path: Path, views: tuple[str, ...] | None, written: tuple[str, ...]

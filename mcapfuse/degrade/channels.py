@@ -16,7 +16,7 @@ from mcap.summary import Summary
 
 from ..errors import RecordingError, UsageError
 from ..recording.decode import decoder_for, kind_of
-from ..recording.discover import match_calibration
+from ..recording.discover import FUSED_PREFIX, match_calibration
 from ..recording.writer import COMPRESSIONS, Compression
 from ..validate import (
     check_choice,
@@ -156,7 +156,9 @@ def select(
             kinds.setdefault(kind, []).append(ch.topic)
     channels = "; ".join(listing) or "no channels"
 
-    clouds, images = kinds.get("pointcloud", []), kinds.get("image", [])
+    # fuse's coloured points (/fusion/C/colored_points) are a point cloud, not a LiDAR.
+    clouds = [t for t in kinds.get("pointcloud", []) if not t.startswith(FUSED_PREFIX)]
+    images = kinds.get("image", [])
     if options.lidar is not None:
         if options.lidar not in clouds:
             raise RecordingError(

@@ -17,7 +17,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..errors import CalibrationError
-from ..fusion.objects import ObjectCount as Counted
+from ..fusion.objects import BoxCount
 from ..geometry import TransformTree
 from ..messages import ObjectCount, ObjectMetrics, timestamp
 from ..types import Box3D, Boxes
@@ -85,7 +85,7 @@ def object_metrics(
     camera_topic: str,
     lidar_topic: str,
     boxes_topic: str,
-    objects: tuple[Counted, ...],
+    objects: tuple[BoxCount, ...],
 ) -> ObjectMetrics:
     """Return the ObjectMetrics message of one fused frame's boxes in view."""
     return ObjectMetrics(

@@ -57,7 +57,7 @@ from .metrics import (
     image_quality,
     lidar_quality,
 )
-from .objects import ObjectCount, draw_objects
+from .objects import BoxCount, draw_objects
 from .render import (
     encode_jpeg,
     label_panel,
@@ -228,7 +228,7 @@ class FrameResult:
     # foxglove.ImageAnnotations of the boxes in view, and their counts (the task's
     # boxes None: empty, and None).
     boxes: bytes = b""
-    objects: tuple[ObjectCount, ...] | None = None
+    objects: tuple[BoxCount, ...] | None = None
 
 
 def metric_lines(frame_index: int, m: FrameMetrics, sync_offset_ms: float) -> list[str]:

@@ -33,7 +33,7 @@ __all__ = [
     "EDGES",
     "LENS_SAMPLES",
     "NEAR_M",
-    "ObjectCount",
+    "BoxCount",
     "box_corners",
     "box_segments",
     "draw_objects",
@@ -78,8 +78,8 @@ THICKNESS = 2.0
 
 
 @dataclass(frozen=True)
-class ObjectCount:
-    """One box seen by a camera in one frame (mcapfuse.ObjectCount, see its .proto)."""
+class BoxCount:
+    """One box seen by a camera in one frame (written as an mcapfuse.ObjectCount)."""
 
     id: str
     label: str
@@ -201,7 +201,7 @@ def draw_objects(
     boxes: Sequence[Box3D],
     T_cam_lidar: FloatArray,
     model: CameraModel,
-) -> tuple[bytes, tuple[ObjectCount, ...]]:
+) -> tuple[bytes, tuple[BoxCount, ...]]:
     """Return the serialised foxglove.ImageAnnotations of the boxes in view (a LINE_LIST
     of each one's edges in its class's colour, its label above its highest point) and
     each such box's counts, in the order of `boxes`.
@@ -243,7 +243,7 @@ def draw_objects(
         inside = points_in_box(xyz, box)
         centre = T[:3, :3] @ np.asarray(box.pose, np.float64)[:3, 3] + T[:3, 3]
         counts.append(
-            ObjectCount(
+            BoxCount(
                 id=box.id,
                 label=box.label,
                 points_in_box=int(np.count_nonzero(inside)),

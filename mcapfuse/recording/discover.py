@@ -16,6 +16,7 @@ from ..errors import RecordingError
 from .decode import decoder_for, kind_of
 
 __all__ = [
+    "FUSED_PREFIX",
     "CameraChannels",
     "ChannelInfo",
     "Discovery",
@@ -37,6 +38,8 @@ _IMAGE_LEAVES = {
     "rgb",
     "color",
 }
+#: The topics of fuse's own channels (fuse/contract.py).
+FUSED_PREFIX = "/fusion/"
 _LIDAR_HINTS = ("velo", "lidar", "points", "cloud", "ouster", "hesai", "livox")
 
 
@@ -191,7 +194,8 @@ def discover(
         return topic
 
     notes: list[str] = []
-    clouds = by_kind.get("pointcloud", [])
+    # fuse's coloured points (/fusion/C/colored_points) are a point cloud, not a LiDAR.
+    clouds = [t for t in by_kind.get("pointcloud", []) if not t.startswith(FUSED_PREFIX)]
     if lidar is not None:
         lidar_topic = need(lidar, "pointcloud", "--lidar")
     elif not clouds:
