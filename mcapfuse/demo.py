@@ -22,6 +22,7 @@ def run_demo(
     from .degrade import DegradeOptions, degrade, parse_condition
     from .evaluate import evaluate, format_evaluation
     from .fuse import FuseOptions, fuse
+    from .fusion.frame import DEFAULT_VIEWS, RenderOptions
     from .report import format_tables, read_fused, summarise, write_plot
     from .synthetic import generate_drive
 
@@ -60,7 +61,9 @@ def run_demo(
     )
     dusty.unlink()
     print(f"fusing LiDAR and camera -> {fused}")
-    fuse(degraded, fused, FuseOptions(workers=workers))
+    # The demo shows everything fuse makes: the coloured points too (not a default view).
+    views = (*DEFAULT_VIEWS, "colored_points")
+    fuse(degraded, fused, FuseOptions(workers=workers, render=RenderOptions(views=views)))
     cameras = read_fused(fused).cameras
     summary = summarise(cameras)
     write_plot(cameras, summary, plot)

@@ -245,7 +245,7 @@ def test_ring_field_reaches_the_alignment(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("views", "written"),
     [
-        (None, ("overlay", "depth", "points", "colored_points")),
+        (None, ("overlay", "depth", "points")),
         (VIEWS, ("overlay", "depth", "panel", "points", "colored_points")),
     ],
 )

@@ -18,6 +18,7 @@ from mcap.writer import Writer
 from mcapfuse.convert import convert
 from mcapfuse.errors import RecordingError, UsageError
 from mcapfuse.fuse import EVENTS_TOPIC, FuseOptions, fuse
+from mcapfuse.fusion.frame import DEFAULT_VIEWS, RenderOptions
 from mcapfuse.layout import PANEL_TYPES, PLOTS, LayoutOptions, build_layout, write_layout
 
 CAMERAS = ("camera_gray_left", "camera_color_left")
@@ -60,8 +61,9 @@ def fused_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     convert(_drive(root / "four", 4), side_in)
     out = {"full": root / "full.mcap", "sidecar": root / "sidecar.mcap", "unfused": side_in}
     # 0.2: a share of 8 frames that flags at least one, so /fusion/events exists.
-    fuse(full_in, out["full"], FuseOptions(workers=1, contamination=0.2))
-    fuse(side_in, out["sidecar"], FuseOptions(workers=1, sidecar=True))
+    render = RenderOptions(views=(*DEFAULT_VIEWS, "colored_points"))
+    fuse(full_in, out["full"], FuseOptions(workers=1, contamination=0.2, render=render))
+    fuse(side_in, out["sidecar"], FuseOptions(workers=1, sidecar=True, render=render))
     return out
 
 

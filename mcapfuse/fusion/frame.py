@@ -89,9 +89,10 @@ ALIGNMENT_MARGIN_DEG = 3.5
 #: The views written by default. The panel repeats the camera, depth and overlay views
 #: (which a layout shows side by side) at 2.6x their size: bench/size.py measures it.
 #: The coloured points are 16 bytes a point the camera sees (drive 0052: 16,300 a frame,
-#: 260 KB, 192 KB in the zstd chunks, +8.6 % on the fused file), for the one view of the
-#: fusion in 3D: written by default.
-DEFAULT_VIEWS = ("overlay", "depth", "points", "colored_points")
+#: 260 KB, 192 KB in the zstd chunks, +8.6 % on the fused file): by default they would
+#: take the fused file past the size target (1.25x its input; 1.24x without them, 1.35x
+#: with), so they are written when named (or with `all`, and by the demo).
+DEFAULT_VIEWS = ("overlay", "depth", "points")
 
 
 #: Largest --point-radius (pixels): a disc of radius r covers (2r + 1)^2 pixels a point.
