@@ -485,6 +485,7 @@ def _add_fleet(sub: Any, common: argparse.ArgumentParser) -> None:
     _add_fused_output(f)
     _add_window(f)
     _add_rendering(f)
+    _add_deskew(f)
     _add_anomaly(f)
     f.set_defaults(run=_cmd_fleet_fuse)
 
@@ -527,6 +528,18 @@ def _add_discovery(
         default=50.0,
         metavar="MS",
         help="pair an image with the nearest scan within this (default 50)",
+    )
+
+
+def _add_deskew(p: _Container) -> None:
+    """Add --deskew, motion compensation through /tf (fuse, fleet fuse)."""
+    p.add_argument(
+        "--deskew",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="move each point to where it was at the image's stamp through the /tf ego "
+        "motion: auto (default) where the scans have per-point times, on (also scans "
+        "without them, moved as one), off; without ego motion on /tf nothing moves",
     )
 
 
@@ -676,6 +689,7 @@ def _fuse_options(args: argparse.Namespace) -> FuseOptions:
         start=args.start,
         end=args.end,
         topics=args.topics or None,
+        deskew=args.deskew,
     )
 
 
@@ -706,6 +720,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_fused_output(f)
     _add_window(f)
     _add_rendering(f)
+    _add_deskew(f)
     _add_anomaly(f)
     f.add_argument("--layout", type=Path, metavar="JSON", help="also write a layout for -o")
     f.add_argument(

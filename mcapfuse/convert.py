@@ -45,6 +45,7 @@ from .kitti import (
 )
 from .kitti.labels import ObjectLabel
 from .kitti.oxts import OxtsPacket
+from .kitti.timestamps import sweep_times_s
 from .recording import build
 from .recording.writer import COMPRESSIONS, Compression, McapOutput, check_output
 from .types import FloatArray, Transform
@@ -160,7 +161,7 @@ class _CameraData:
 @dataclass(frozen=True)
 class _FrameData:
     index: int
-    velodyne: tuple[int, bytes] | None
+    velodyne: tuple[int, bytes, tuple[str, ...]] | None  # time, packed points, fields
     cameras: list[_CameraData]
     oxts: tuple[int, OxtsPacket] | None
 
@@ -183,7 +184,16 @@ def _load_frame(
             raise KittiFormatError(
                 f"{path} has {len(data)} bytes, not a multiple of 16 (float32 x, y, z, reflectance)"
             )
-        velodyne = (src.velodyne.times_ns[frame], data)
+        stamp = src.velodyne.times_ns[frame]
+        fields: tuple[str, ...] = build.XYZI_FIELDS
+        if frame in src.sweeps:
+            # Each point's time in the Velodyne driver's convention (float32 s from the
+            # stamp): 4 bytes a point that any reader of `time` fields understands.
+            points = np.frombuffer(data, np.float32).reshape(-1, 4)
+            times = sweep_times_s(points[:, :3], *src.sweeps[frame], stamp)
+            data = np.column_stack([points, times]).astype(np.float32).tobytes()
+            fields = (*fields, "time")
+        velodyne = (stamp, data, fields)
     images = []
     for cam in cameras:
         stream = src.cameras[cam]
@@ -377,7 +387,7 @@ def _frame_messages(
     src: KittiSource, data: _FrameData, origin: OxtsPacket | None
 ) -> list[tuple[int, str, Any]]:
     out: list[tuple[int, str, Any]] = []
-    times = [t for t, _ in filter(None, [data.velodyne, data.oxts])] + [
+    times = [x[0] for x in filter(None, [data.velodyne, data.oxts])] + [
         c.time_ns for c in data.cameras
     ]
     t0 = min(times)
@@ -393,8 +403,8 @@ def _frame_messages(
         transforms.insert(0, transform_from_matrix(pose, WORLD_FRAME, CAMERA_FRAMES["00"], t0))
     out.append((t0, TF_TOPIC, build.frame_transforms(transforms)))
     if data.velodyne is not None:
-        t, raw = data.velodyne
-        out.append((t, LIDAR_TOPIC, build.point_cloud(t, LIDAR_FRAME, raw)))
+        t, raw, fields = data.velodyne
+        out.append((t, LIDAR_TOPIC, build.point_cloud(t, LIDAR_FRAME, raw, fields)))
     calib = src.calib_for(data.index)
     for cam in data.cameras:
         frame_id = CAMERA_FRAMES[cam.cam]

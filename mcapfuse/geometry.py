@@ -153,7 +153,9 @@ class TransformTree:
         if len(times) > self._max_history:
             del times[0], samples[0]
 
-    def _edge(self, parent: str, child: str, time_ns: int) -> FloatArray | None:
+    def _edge(
+        self, parent: str, child: str, time_ns: int, extrapolate_ns: int = 0
+    ) -> FloatArray | None:
         key = (parent, child)
         if key in self._static:
             return self._static[key]
@@ -162,6 +164,13 @@ class TransformTree:
             return None
         samples = self._samples[key]
         i = bisect.bisect_left(times, time_ns)
+        if len(times) > 1 and extrapolate_ns > 0:
+            # Beyond an end, continue the nearest interval's motion for up to
+            # extrapolate_ns (slerp's geodesic continues past 0 and 1), then hold.
+            if i == 0 and times[0] - time_ns <= extrapolate_ns:
+                i = 1
+            elif i == len(times) and time_ns - times[-1] <= extrapolate_ns:
+                i = len(times) - 1
         if i == 0:
             return matrix_from_transform(samples[0])
         if i == len(times):
@@ -196,9 +205,41 @@ class TransformTree:
         """Return whether a chain of transforms links `source` to `target`."""
         return source == target or self._path(source, target) is not None
 
-    def lookup(self, target: str, source: str, time_ns: int) -> FloatArray:
+    def moving_frame(self, source: str) -> str | None:
+        """Return the nearest frame that moves relative to `source`, or None.
+
+        That is the first frame (fewest edges, then name) reached from `source` across
+        a timestamped edge with two samples or more: with /tf's world -> base_link ->
+        sensor, the world (REP 105's odom before map, as it is nearer); a fixed frame
+        for motion compensation.
+        """
+        seen = {source}
+        queue: deque[tuple[str, bool]] = deque([(source, False)])
+        while queue:
+            frame, moved = queue.popleft()
+            if moved:
+                return frame
+            for n in sorted(self._neighbours.get(frame, ())):
+                if n not in seen:
+                    seen.add(n)
+                    queue.append((n, self._dynamic(frame, n)))
+        return None
+
+    def _dynamic(self, a: str, b: str) -> bool:
+        """Return whether the edge between a and b has two timestamped samples or more."""
+        return any(
+            key not in self._static and len(self._times.get(key, ())) > 1
+            for key in ((a, b), (b, a))
+        )
+
+    def lookup(
+        self, target: str, source: str, time_ns: int, *, extrapolate_ns: int = 0
+    ) -> FloatArray:
         """Return T_target_source at `time_ns`.
 
+        Outside a dynamic edge's samples the nearest is held, or with `extrapolate_ns`
+        the motion of the last (first) interval is continued for up to that long (a
+        scan's last points come 50 ms after its stamp, before the next 10 Hz pose).
         Raises CalibrationError naming both frames and the frames known when no chain
         of transforms connects them.
         """
@@ -213,9 +254,9 @@ class TransformTree:
             )
         T = np.eye(4)
         for a, b in itertools.pairwise(path):
-            step = self._edge(b, a, time_ns)  # pose of a in b: T_b_a
+            step = self._edge(b, a, time_ns, extrapolate_ns)  # pose of a in b: T_b_a
             if step is None:
-                backward = self._edge(a, b, time_ns)
+                backward = self._edge(a, b, time_ns, extrapolate_ns)
                 assert backward is not None
                 step = np.linalg.inv(backward)
             T = step @ T

@@ -25,12 +25,19 @@ class PointCloud:
     such as "intensity" follow in the recording's order. A "ring" column (a PointCloud2
     ring field's laser numbers, as float32) gives the calibration alignment its scan
     lines.
+
+    `times_ns` (N,) int64 are the points' times in ns from `timestamp_ns`, read from a
+    driver's per-point time field (mcapfuse.recording.pointtime), or None; float64 or
+    int64, never float32, whose 24 bits would lose absolute times. `time_problem` says
+    why a time field the cloud has was not read (a convention not known), else None.
     """
 
     timestamp_ns: int
     frame_id: str
     data: npt.NDArray[np.float32]
     fields: tuple[str, ...] = ("x", "y", "z", "intensity")
+    times_ns: npt.NDArray[np.int64] | None = None
+    time_problem: str | None = None
 
     @property
     def xyz(self) -> npt.NDArray[np.float32]:

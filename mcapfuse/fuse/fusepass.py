@@ -26,6 +26,7 @@ from mcap.records import Channel, Message, Schema
 from ..errors import CalibrationError, RecordingError
 from ..fusion.alignment import DriftEstimate, frame_drift
 from ..fusion.frame import FrameResult, FrameTask
+from ..fusion.motion import ScanMotion, scan_motion
 from ..geometry import TransformTree
 from ..lens import check_camera
 from ..memory import TRIM_EVERY, release_free_memory
@@ -145,6 +146,8 @@ class FusePass:
         self.scan_count = 0
         self.bad_messages: dict[str, int] = {}
         self.bad_reasons: dict[str, str] = {}
+        # Why a LiDAR's scans were not (all) motion-compensated, once per topic.
+        self.deskew_notes: dict[str, str] = {}
         self.frames: FramePool[_PendingImage] = FramePool(options.workers or default_workers())
         self.boxes = BoxHistory(disc.box_topics, self.max_sync_ns)
 
@@ -292,10 +295,48 @@ class FusePass:
                 if self.boxes.topics
                 else None
             ),
+            motion=self._motion(self.disc.lidar_topic, scan, p.image.timestamp_ns),
         )
         self.frames.submit(p, task, scan)
         while self.frames.full():
             self._collect(block=True, one=True)
+
+    def _motion(self, topic: str, scan: PointCloud, image_ns: int) -> ScanMotion | None:
+        """Return how `scan` moves to the image's stamp (options.deskew), or None.
+
+        auto: where the scan has per-point times and /tf a moving frame; on: also a
+        scan without times, moved as one; off: never. What stops it is noted once
+        per LiDAR topic (deskew_notes).
+        """
+        mode = self.options.deskew
+        if mode == "off":
+            return None
+        times = scan.times_ns
+        if scan.time_problem is not None:
+            self._deskew_note(topic, f"{scan.time_problem}; its scans are not de-skewed")
+        if times is None and mode == "auto":
+            return None
+        fixed = self.tree.moving_frame(scan.frame_id)
+        if fixed is None:
+            if mode == "on":
+                self._deskew_note(
+                    topic,
+                    f"no ego motion: no frame moves relative to '{scan.frame_id}' on /tf "
+                    "(a timestamped transform with two samples or more); nothing moved",
+                )
+            return None
+        if times is None:
+            self._deskew_note(
+                topic, "no per-point times: each scan moved as one from its stamp to the image's"
+            )
+        try:
+            return scan_motion(self.tree, scan.frame_id, fixed, scan.timestamp_ns, image_ns, times)
+        except CalibrationError as err:
+            self._deskew_note(topic, f"not de-skewed: {err}")
+            return None
+
+    def _deskew_note(self, topic: str, note: str) -> None:
+        self.deskew_notes.setdefault(topic, note)
 
     def _no_calibration(self, p: _PendingImage) -> str:
         cam = next(c for c in self.disc.cameras if c.name == p.camera)
@@ -382,6 +423,9 @@ class FusePass:
             image_edge_fraction=r.evidence.edge_fraction,
             alignment_scan_lines=r.evidence.scan_lines,
             alignment_line_fraction=r.evidence.line_fraction,
+            deskew_applied=r.motion.applied,
+            deskew_max_correction_m=r.motion.max_correction_m,
+            deskew_sweep_ms=r.motion.sweep_ms,
             **asdict(r.metrics),
             **asdict(r.lidar),
             **asdict(r.quality),

@@ -10,6 +10,7 @@ from typing import Any
 from ..anomaly import DEFAULT_CONTAMINATION, DEFAULT_DEVIATION, FEATURE_SETS
 from ..errors import UsageError
 from ..fusion.frame import RenderOptions
+from ..fusion.motion import DESKEW_MODES
 from ..recording.window import check_time
 from ..recording.writer import COMPRESSIONS, Compression
 from ..validate import (
@@ -52,6 +53,7 @@ class FuseOptions:
     # The input topics the full copy keeps (None: all); the fused ones are chosen by
     # lidar and cameras, whether they are kept or not.
     topics: tuple[str, ...] | None = None
+    deskew: str = "auto"
 
     def __post_init__(self) -> None:
         """Refuse a bad value (UsageError naming the option) before any file is opened."""
@@ -65,6 +67,7 @@ class FuseOptions:
         check_choice("--compression", self.compression, COMPRESSIONS)
         check_flag("--force", self.force)
         check_choice("--features", self.features, FEATURE_SETS)
+        check_choice("--deskew", self.deskew, DESKEW_MODES)
         check_anomaly(seed=self.seed, contamination=self.contamination, deviation=self.deviation)
         if self.model is not None and not isinstance(self.model, str | os.PathLike):
             fail("--model", "None or the path of a model file", self.model)

@@ -7,7 +7,7 @@ output of a parallel run equals that of `--workers 1`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -57,6 +57,7 @@ from .metrics import (
     image_quality,
     lidar_quality,
 )
+from .motion import MotionResult, ScanMotion, apply_motion
 from .objects import BoxCount, draw_objects
 from .render import (
     encode_jpeg,
@@ -187,7 +188,9 @@ class FrameTask:
     xyz (N, 3) float32 points in the LiDAR frame, intensity (N,) or None, ring (N,) the
     points' laser numbers (a PointCloud2 "ring" field) or None; T_cam_lidar 4x4 at the
     image's time. lidar_frame is the scan's frame_id; boxes, the 3D boxes paired with the
-    image, in the LiDAR frame, or None when the recording has none (fusion.objects).
+    image, in the LiDAR frame, or None when the recording has none (fusion.objects);
+    motion, when set, moves the points to the image's stamp first
+    (mcapfuse.fusion.motion), so that T_cam_lidar projects them.
     """
 
     camera: str
@@ -202,6 +205,7 @@ class FrameTask:
     ring: npt.NDArray[np.float32] | None = None
     lidar_frame: str = ""
     boxes: tuple[Box3D, ...] | None = None
+    motion: ScanMotion | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -230,6 +234,7 @@ class FrameResult:
     # boxes None: empty, and None).
     boxes: bytes = b""
     objects: tuple[BoxCount, ...] | None = None
+    motion: MotionResult = field(default_factory=MotionResult)  # what motion compensation did
 
 
 def metric_lines(frame_index: int, m: FrameMetrics, sync_offset_ms: float) -> list[str]:
@@ -245,11 +250,17 @@ def metric_lines(frame_index: int, m: FrameMetrics, sync_offset_ms: float) -> li
 
 
 def fuse_frame(task: FrameTask) -> FrameResult:
-    """Decode the image, project the scan, draw the views and measure the frame.
+    """Decode the image, move the scan (task.motion), project it, draw the views and
+    measure the frame.
 
     Raises RecordingError when the image does not decode or its size differs from the
     calibration's.
     """
+    motion = MotionResult()
+    if task.motion is not None:
+        xyz, largest_m = apply_motion(task.xyz, task.motion)
+        motion = MotionResult(True, largest_m, task.motion.sweep_ms)
+        task = replace(task, xyz=xyz)
     image = decode_image(task.image)
     height, width = image.shape[:2]
     model = task.model
@@ -323,6 +334,7 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         colored_points=colored,
         boxes=boxes,
         objects=objects,
+        motion=motion,
     )
 
 

@@ -26,6 +26,7 @@ from .labels import ObjectLabel, read_object_labels, read_tracking_labels
 from .timestamps import (
     ODOMETRY_BASE_NS,
     read_odometry_times,
+    read_sweeps,
     read_timestamps,
     synthetic_times,
 )
@@ -70,6 +71,7 @@ class KittiSource:
     labels: dict[int, list[ObjectLabel]] = field(default_factory=dict)
     label_camera: str = "02"
     warnings: list[str] = field(default_factory=list)
+    sweeps: dict[int, tuple[int, int]] = field(default_factory=dict)
 
 
 def _indexed(folder: Path, suffix: str) -> dict[int, Path]:
@@ -167,6 +169,11 @@ def _raw(path: Path) -> KittiSource:
         if s is not None:
             cameras[cam] = s
     oxts = stream("oxts packets", path / "oxts", ".txt")
+    sweeps: dict[int, tuple[int, int]] = {}
+    if velodyne is not None:
+        sweeps, problem = read_sweeps(path / "velodyne_points", sorted(velodyne.files))
+        if problem is not None:
+            warnings.append(problem)
     if unstamped:
         warnings.append(
             f"{path}: no timestamps.txt in {', '.join(unstamped)}; assuming 10 Hz from "
@@ -195,6 +202,7 @@ def _raw(path: Path) -> KittiSource:
         cameras=cameras,
         oxts=oxts,
         warnings=warnings,
+        sweeps=sweeps,
     )
 
 

@@ -1,4 +1,5 @@
-"""Point clouds: Foxglove PointCloud and ROS PointCloud2, unpacked to x, y, z, intensity.
+"""Point clouds: Foxglove PointCloud and ROS PointCloud2, unpacked to x, y, z, intensity,
+and their per-point times (mcapfuse.recording.pointtime).
 
 Also the fields' names and numeric type codes of each wire format, which the degrade
 codec shares.
@@ -13,6 +14,7 @@ import numpy.typing as npt
 
 from ...geometry import rotation_from_quaternion
 from ...types import PointCloud
+from ..pointtime import CONVENTIONS, PointTimes, looks_like_time, point_times
 from .common import (
     as_bytes,
     foxglove_time_ns,
@@ -133,6 +135,43 @@ def _unpack_points(
     return out.reshape(n_points, len(chosen)), tuple(name for name, _, _ in chosen)
 
 
+def _point_times(
+    data: bytes,
+    fields: list[_Field],
+    stamp_ns: int,
+    *,
+    point_step: int,
+    width: int,
+    height: int,
+    row_step: int,
+) -> PointTimes:
+    """Return the per-point times of the cloud's time field (see `pointtime`), read in
+    its own datatype (not the float32 of the other columns); call after `_unpack_points`
+    has checked the layout."""
+    by_name: dict[str, _Field] = {}
+    for f in fields:
+        by_name.setdefault(f.name, f)
+    name = next((n for n in CONVENTIONS if n in by_name), None)
+    if name is None:
+        name = next((f.name for f in fields if looks_like_time(f.name)), None)
+        if name is None:
+            return PointTimes(None)
+    f = by_name[name]
+    if f.dtype is None:
+        return PointTimes(None, f"per-point time field '{name}' is of an unknown datatype")
+    if width * height == 0:
+        values = np.zeros(0, dtype=f.dtype)
+    else:
+        values = np.ndarray(
+            (height, width),
+            dtype=f.dtype,
+            buffer=data,
+            offset=f.offset,
+            strides=(row_step if height > 1 else 0, point_step),
+        ).reshape(-1)
+    return point_times(name, values, stamp_ns)
+
+
 def foxglove_point_cloud(msg: Any, topic: str, log_time_ns: int) -> PointCloud:
     """Convert a foxglove.PointCloud to a PointCloud."""
     data = as_bytes(msg.data)
@@ -162,11 +201,17 @@ def foxglove_point_cloud(msg: Any, topic: str, log_time_ns: int) -> PointCloud:
             # The points are given in the pose's frame; move them into frame_id.
             xyz = points[:, :3].astype(np.float64)
             points[:, :3] = xyz @ rotation_from_quaternion(q).T + t
+    stamp_ns = or_log_time(foxglove_time_ns(msg.timestamp), log_time_ns)
+    times = _point_times(
+        data, fields, stamp_ns, point_step=stride, width=width, height=1, row_step=len(data)
+    )
     return PointCloud(
-        timestamp_ns=or_log_time(foxglove_time_ns(msg.timestamp), log_time_ns),
+        timestamp_ns=stamp_ns,
         frame_id=str(msg.frame_id),
         data=points,
         fields=names,
+        times_ns=times.times_ns,
+        time_problem=times.problem,
     )
 
 
@@ -183,18 +228,21 @@ def ros_point_cloud2(msg: Any, topic: str, log_time_ns: int) -> PointCloud:
             continue
         size = base.itemsize if base is not None else 0
         fields.extend(_Field(f"{f.name}_{i}", int(f.offset) + i * size, base) for i in range(count))
-    points, names = _unpack_points(
-        topic,
-        as_bytes(msg.data),
-        fields,
-        point_step=int(msg.point_step),
-        width=int(msg.width),
-        height=int(msg.height),
-        row_step=int(msg.row_step),
-    )
+    data = as_bytes(msg.data)
+    layout = {
+        "point_step": int(msg.point_step),
+        "width": int(msg.width),
+        "height": int(msg.height),
+        "row_step": int(msg.row_step),
+    }
+    points, names = _unpack_points(topic, data, fields, **layout)
+    stamp_ns = or_log_time(ros_time_ns(msg.header.stamp), log_time_ns)
+    times = _point_times(data, fields, stamp_ns, **layout)
     return PointCloud(
-        timestamp_ns=or_log_time(ros_time_ns(msg.header.stamp), log_time_ns),
+        timestamp_ns=stamp_ns,
         frame_id=ros_frame(msg.header.frame_id),
         data=points,
         fields=names,
+        times_ns=times.times_ns,
+        time_problem=times.problem,
     )
