@@ -94,6 +94,7 @@ def _convert_options(args: argparse.Namespace) -> ConvertOptions:
         image_format=args.image_format,
         jpeg_quality=args.jpeg_quality,
         force=args.force,
+        point_times=args.point_times,
     )
 
 
@@ -344,6 +345,12 @@ def _add_conversion(p: _Container) -> None:
         help="png keeps the files' bytes; jpeg re-encodes (smaller, faster to fuse)",
     )
     _add_jpeg_quality(p, 90)
+    p.add_argument(
+        "--point-times",
+        action="store_true",
+        help="give raw drives' scans a per-point 'time' field (Velodyne's float32 s from the "
+        "stamp) from the spin's start and end files, for fuse --deskew (4 bytes a point)",
+    )
 
 
 def _add_cluster(p: _Container) -> None:

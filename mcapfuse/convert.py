@@ -88,7 +88,14 @@ def calibration_topic(cam: str) -> str:
 
 @dataclass(frozen=True, kw_only=True)
 class ConvertOptions:
-    """Options of `mcapfuse convert`; `frames` is (start, stop) of KITTI frame numbers."""
+    """Options of `mcapfuse convert`; `frames` is (start, stop) of KITTI frame numbers.
+
+    `point_times`: a raw drive's scans get a float32 `time` field from its Velodyne
+    spins (mcapfuse.kitti.timestamps.sweep_times_s), for `fuse --deskew`. Off by
+    default: 4 more bytes a point, and KITTI stamps its images ~10 ms after the trigger
+    that took them (image_02: 10.5 ms, image_00: 16.6 ms on drive 0001), an offset that
+    moving the points to the image's stamp would add back.
+    """
 
     format: KittiFormat | None = None
     sequence: str | None = None
@@ -99,6 +106,7 @@ class ConvertOptions:
     jpeg_quality: int = 90
     force: bool = False
     threads: int = 4
+    point_times: bool = False
 
     def __post_init__(self) -> None:
         """Refuse a bad value (UsageError naming the option) before any file is opened."""
@@ -116,6 +124,7 @@ class ConvertOptions:
                     )
         check_choice("--compression", self.compression, COMPRESSIONS)
         check_flag("--force", self.force)
+        check_flag("--point-times", self.point_times)
         check_choice("--image-format", self.image_format, IMAGE_FORMATS)
         check_int("--jpeg-quality", self.jpeg_quality, 1, 100)
         check_int("threads", self.threads, 1)
@@ -174,7 +183,13 @@ def _read_bytes(path: Path) -> bytes:
 
 
 def _load_frame(
-    src: KittiSource, frame: int, cameras: tuple[str, ...], image_format: ImageFormat, quality: int
+    src: KittiSource,
+    frame: int,
+    cameras: tuple[str, ...],
+    image_format: ImageFormat,
+    quality: int,
+    *,
+    point_times: bool = False,
 ) -> _FrameData:
     velodyne = None
     if src.velodyne is not None and frame in src.velodyne.files:
@@ -186,7 +201,7 @@ def _load_frame(
             )
         stamp = src.velodyne.times_ns[frame]
         fields: tuple[str, ...] = build.XYZI_FIELDS
-        if frame in src.sweeps:
+        if point_times and frame in src.sweeps:
             # Each point's time in the Velodyne driver's convention (float32 s from the
             # stamp): 4 bytes a point that any reader of `time` fields understands.
             points = np.frombuffer(data, np.float32).reshape(-1, 4)
@@ -487,7 +502,14 @@ def convert(
     counts = summary.messages
 
     def load(frame: int) -> _FrameData:
-        return _load_frame(src, frame, cameras, options.image_format, options.jpeg_quality)
+        return _load_frame(
+            src,
+            frame,
+            cameras,
+            options.image_format,
+            options.jpeg_quality,
+            point_times=options.point_times,
+        )
 
     with McapOutput(
         out,

@@ -115,6 +115,15 @@ def _slerp(q0: FloatArray, q1: FloatArray, a: float) -> FloatArray:
     return np.asarray(q, dtype=np.float64)
 
 
+def _same_pose(a: Transform, b: Transform) -> bool:
+    """Return whether two transforms are the same pose, to 1e-9 (m, quaternion units)."""
+    qa, qb = (q / np.linalg.norm(q) for q in (a.rotation, b.rotation))
+    return bool(
+        np.allclose(a.translation, b.translation, rtol=0, atol=1e-9)
+        and abs(abs(float(np.dot(qa, qb))) - 1.0) < 1e-12
+    )
+
+
 class TransformTree:
     """Buffer static and timestamped transforms and look up T_target_source at a time.
 
@@ -128,6 +137,9 @@ class TransformTree:
         self._times: dict[tuple[str, str], list[int]] = defaultdict(list)
         self._samples: dict[tuple[str, str], list[Transform]] = defaultdict(list)
         self._neighbours: dict[str, set[str]] = defaultdict(set)
+        self._parent: dict[str, str] = {}
+        # Timestamped edges with two samples that differ (see moving_frame).
+        self._varies: set[tuple[str, str]] = set()
         self._max_history = max_history
 
     @property
@@ -142,8 +154,12 @@ class TransformTree:
         self._neighbours[tf.child_frame_id].add(tf.parent_frame_id)
         if tf.static:
             self._static[key] = matrix_from_transform(tf)
+            self._parent[tf.child_frame_id] = tf.parent_frame_id
             return
+        self._parent[tf.child_frame_id] = tf.parent_frame_id
         times, samples = self._times[key], self._samples[key]
+        if samples and key not in self._varies and not _same_pose(samples[0], tf):
+            self._varies.add(key)
         i = bisect.bisect_right(times, tf.timestamp_ns)
         if i > 0 and times[i - 1] == tf.timestamp_ns:
             samples[i - 1] = tf
@@ -206,31 +222,19 @@ class TransformTree:
         return source == target or self._path(source, target) is not None
 
     def moving_frame(self, source: str) -> str | None:
-        """Return the nearest frame that moves relative to `source`, or None.
+        """Return the root of `source`'s chain of parents when that chain moves, else None.
 
-        That is the first frame (fewest edges, then name) reached from `source` across
-        a timestamped edge with two samples or more: with /tf's world -> base_link ->
-        sensor, the world (REP 105's odom before map, as it is nearer); a fixed frame
-        for motion compensation.
+        The root (the world, map, odom: the frame with no parent) is the fixed frame of
+        motion compensation; the chain moves when one of its timestamped edges holds two
+        samples that differ (KITTI's conversions repeat the static extrinsics on /tf at
+        every frame: repeated, they move nothing).
         """
-        seen = {source}
-        queue: deque[tuple[str, bool]] = deque([(source, False)])
-        while queue:
-            frame, moved = queue.popleft()
-            if moved:
-                return frame
-            for n in sorted(self._neighbours.get(frame, ())):
-                if n not in seen:
-                    seen.add(n)
-                    queue.append((n, self._dynamic(frame, n)))
-        return None
-
-    def _dynamic(self, a: str, b: str) -> bool:
-        """Return whether the edge between a and b has two timestamped samples or more."""
-        return any(
-            key not in self._static and len(self._times.get(key, ())) > 1
-            for key in ((a, b), (b, a))
-        )
+        frame, seen, moves = source, {source}, False
+        while (parent := self._parent.get(frame)) is not None and parent not in seen:
+            moves = moves or (parent, frame) in self._varies
+            seen.add(parent)
+            frame = parent
+        return frame if moves else None
 
     def lookup(
         self, target: str, source: str, time_ns: int, *, extrapolate_ns: int = 0
