@@ -152,5 +152,6 @@ def sweep_times_s(
     spin's rate is steady within one turn.
     """
     a = np.arctan2(xyz[:, 1].astype(np.float64), xyz[:, 0].astype(np.float64))
-    t_ns = start_ns + (a + np.pi) / (2 * np.pi) * (end_ns - start_ns)
-    return ((t_ns - stamp_ns) / 1e9).astype(np.float32)
+    # Offsets from the stamp before any float: a float64 of UTC ns is 256 ns coarse.
+    t_ns = (start_ns - stamp_ns) + (a + np.pi) / (2 * np.pi) * (end_ns - start_ns)
+    return (t_ns / 1e9).astype(np.float32)

@@ -86,7 +86,8 @@ def skew(
     world = S @ T_img[:3, :3].T + T_img[:3, 3]
     T = pose(scan_s + times_ns / 1e9)  # (N, 4, 4): the pose when each point was taken
     d = world - T[:, :3, 3]
-    return np.einsum("nji,nj->ni", T[:, :3, :3], d)  # R^T (world - t), point by point
+    out: npt.NDArray[np.float64] = np.einsum("nji,nj->ni", T[:, :3, :3], d)
+    return out  # R^T (world - t), point by point
 
 
 def tf_samples(pose: Pose, scan_s: float, rate_hz: float, until_s: float) -> list[Transform]:
