@@ -11,6 +11,16 @@ slow spell of the shared machine hits them alike), in this invocation:
   too with `--views` naming it), with the input copied as fuse copies it (its chunks as
   they are): everything fuse must do except the fusion itself.
 
+With `--baseline DIR` (a checkout of mcapfuse from before, e.g. main's worktree) two more
+runs, both `mcapfuse fuse --workers 1` in a subprocess on the same recording, alternated
+round by round: "today" with DIR's code, "off" with this tree's and `--deskew off`; their
+ratio is printed (the subprocesses' start-up, the same for both, is in both).
+
+The cost of de-skewing (`--deskew`, mcapfuse.fusion.motion) a frame: on the real scans,
+each with azimuth times over a 100 ms sweep and a 10 m/s /tf trajectory at 10 Hz, the
+main process's `scan_motion` (16 /tf lookups) and the worker's `apply_motion` (the blend
+per point), median of the frames, and the bytes the motion adds to a frame's task.
+
 Then the peak RSS of `mcapfuse fuse --workers 1` in a subprocess on recordings of
 --memory-frames (default 100 and 1000) frames: flat means it does not grow with length
 (beyond the few numbers a frame the anomaly model and the file's index must keep).
@@ -19,7 +29,7 @@ runs in one process (the floor, one worker: every thread of this process) is les
 by other load than their wall time.
 
     python bench/fuse.py [--frames 400] [--repeat 2] [--memory-frames 100 1000] [--tmp /dev/shm]
-        [--views overlay,depth,points] [--runs floor,one,many]
+        [--views overlay,depth,points] [--runs floor,one,many,today,off] [--baseline DIR]
 
 `--frames 4541 --runs many --memory-frames` times sequence 00's length on every core.
 """
@@ -27,7 +37,10 @@ by other load than their wall time.
 from __future__ import annotations
 
 import argparse
+import os
+import pickle
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -43,10 +56,14 @@ from _common import best_of, machine_info, make_long_drive, run_peak_rss
 from mcapfuse.convert import ConvertOptions, convert
 from mcapfuse.fuse import ZSTD_LEVEL, FuseOptions, default_workers, fuse
 from mcapfuse.fusion.frame import DEFAULT_VIEWS, RenderOptions, parse_views
+from mcapfuse.fusion.motion import apply_motion, scan_motion
+from mcapfuse.geometry import TransformTree
 from mcapfuse.imaging import decode_image
 from mcapfuse.recording.decode import decode_message
 from mcapfuse.recording.writer import McapOutput
-from mcapfuse.types import Image
+from mcapfuse.types import Image, Transform
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def codec_floor(recording: Path, out: Path, views: tuple[str, ...], quality: int) -> None:
@@ -77,6 +94,38 @@ def codec_floor(recording: Path, out: Path, views: tuple[str, ...], quality: int
                 w.write(f"/floor/{name}", CompressedImage(format="jpeg", data=data), m.log_time)
 
 
+def fuse_in_subprocess(code: Path, recording: Path, out: Path, *extra: str) -> None:
+    """Run `mcapfuse fuse --workers 1` with the package found in `code` (a checkout)."""
+    env = {**os.environ, "PYTHONPATH": str(code)}
+    cmd = [sys.executable, "-m", "mcapfuse", "fuse", str(recording), "-o", str(out)]
+    cmd += ["--workers", "1", "--force", "--quiet", *extra]
+    subprocess.run(cmd, env=env, check=True)
+
+
+def deskew_cost(drive: Path) -> tuple[float, float, int, int]:
+    """Return the median ms a frame of scan_motion and of apply_motion over the drive's
+    scans, the bytes a frame's motion pickles to, and the points of a scan."""
+    tree = TransformTree()
+    base = 10**18
+    for i in range(-10, 11):  # 10 m/s along x at 10 Hz, 1 s either side of the scans
+        t = base + i * 10**8
+        tree.add(Transform(t, "world", "velo", np.array([i, 0.0, 0.0]), np.array([0, 0, 0, 1.0])))
+    main_ms, worker_ms, size, n = [], [], 0, 0
+    for path in sorted((drive / "velodyne_points" / "data").glob("*.bin"))[:40]:
+        xyz = np.fromfile(path, np.float32).reshape(-1, 4)[:, :3].copy()
+        a = np.arctan2(xyz[:, 1].astype(np.float64), xyz[:, 0].astype(np.float64))
+        times = np.rint((a + np.pi) / (2 * np.pi) * 1e8 - 5e7).astype(np.int64)
+        start = time.perf_counter()
+        motion = scan_motion(tree, "velo", "world", base, base + 10_000_000, times)
+        mid = time.perf_counter()
+        apply_motion(xyz, motion)
+        end = time.perf_counter()
+        main_ms.append(1e3 * (mid - start))
+        worker_ms.append(1e3 * (end - mid))
+        size, n = len(pickle.dumps(motion)), len(xyz)
+    return float(np.median(main_ms)), float(np.median(worker_ms)), size, n
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=400)
@@ -88,7 +137,13 @@ def main(argv: list[str] | None = None) -> int:
         "--runs",
         type=lambda text: text.split(","),
         default=["floor", "one", "many"],
-        help="which of floor, one, many to time",
+        help="which of floor, one, many, today, off to time (today and off: --baseline)",
+    )
+    p.add_argument(
+        "--baseline",
+        type=Path,
+        default=None,
+        help="a checkout of mcapfuse to time as 'today' beside this tree's --deskew off",
     )
     args = p.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="mcapfuse-bench-", dir=args.tmp))
@@ -110,6 +165,14 @@ def main(argv: list[str] | None = None) -> int:
                 recording, out, FuseOptions(workers=cores, force=True, render=render)
             ),
         }
+        views = ["--views", ",".join(args.views)]
+        if args.baseline is not None:
+            every["today"] = lambda: fuse_in_subprocess(args.baseline, recording, out, *views)
+            every["off"] = lambda: fuse_in_subprocess(
+                ROOT, recording, out, *views, "--deskew", "off"
+            )
+        elif {"today", "off"} & set(args.runs):
+            p.error("--runs today,off need --baseline DIR")
         runs = {name: every[name] for name in args.runs}
         # Round by round, so a slow spell of the machine hits every run alike.
         best = dict.fromkeys(runs, float("inf"))
@@ -130,17 +193,32 @@ def main(argv: list[str] | None = None) -> int:
             "floor": "codec floor (1 process)",
             "one": "fuse --workers 1",
             "many": f"fuse --workers {cores} (all cores)",
+            "today": f"fuse --workers 1, {args.baseline} (subprocess)",
+            "off": "fuse --workers 1 --deskew off, this tree (subprocess)",
         }
         for name, sec in best.items():
             ratio = f"{sec / best['floor']:.2f}x" if "floor" in best else "-"
             # The CPU of this process's threads: the workers' of a pool are not counted.
-            alone = name != "many" or cores == 1
+            alone = name not in ("many", "today", "off") or cores == 1
             cpu_ms = f"{1e3 * cpu[name] / n:.1f}" if alone else "-"
             cpu_ratio = f"{cpu[name] / cpu['floor']:.2f}x" if alone and "floor" in cpu else "-"
             print(
                 f"| {labels[name]} | {sec:.2f} | {n / sec:.1f} | {ratio} | {cpu_ms} | {cpu_ratio} |"
             )
         print()
+        if "today" in best and "off" in best:
+            off_today = best["off"] / best["today"]
+            print(f"--deskew off / today: {off_today:.3f} ({100 * (off_today - 1):+.1f} %)\n")
+        main_ms, worker_ms, size, points = deskew_cost(drive)
+        per_frame = best.get("one", best.get("off", float("nan"))) / n * 1e3
+        print("| de-skew step, a frame | ms | share of a fuse --workers 1 frame |")
+        print("|---|---:|---:|")
+        for what, ms in (
+            ("scan_motion (main process)", main_ms),
+            ("apply_motion (worker)", worker_ms),
+        ):
+            print(f"| {what} | {ms:.2f} | {100 * ms / per_frame:.1f} % |")
+        print(f"\nmotion pickled: {size / 1e3:.0f} kB a frame ({points:,} points)\n")
         if args.memory_frames:
             print("| recording | peak RSS, fuse --workers 1 |")
             print("|---|---:|")
