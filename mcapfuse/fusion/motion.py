@@ -17,6 +17,7 @@ between samples at range r, plus h^2 a_max / 8 where the trajectory bends (a_max
 acceleration, or a /tf sample's kink of velocity between two of ours: at most h dv / 4).
 For a 100 ms sweep and K = 16 (h = 6.7 ms): a yaw rate of 1 rad/s gives theta = 6.7 mrad,
 0.11 mm at 20 m; 5 m/s^2 gives 0.03 mm; a kink of 1 m/s between 10 Hz poses 1.7 mm.
+The arithmetic is float32, as the points are: 5 um at 80 m.
 """
 
 from __future__ import annotations
@@ -124,30 +125,61 @@ def apply_motion(
     """Return the (N, 3) points moved to the image's stamp, and the largest move (m).
 
     Each point takes the blend of the two poses sampled around its time (module
-    docstring); non-finite points stay so and do not count in the largest move.
+    docstring), in float32 like the points (5 um at 80 m: the poses are relative, a few
+    metres); non-finite points stay so and do not count in the largest move.
     """
-    p = np.asarray(xyz, dtype=np.float64)
-    T = motion.T_ref_lidar
+    p = np.asarray(xyz, dtype=np.float32)
+    T = motion.T_ref_lidar.astype(np.float32)
     if motion.point_times_s is None or T.shape[0] == 1:
-        moved = p @ T[0, :3, :3].T + T[0, :3, 3]
+        moved = _transformed(p.T, T[0]).T
     else:
-        t = motion.times_s
-        pos = (motion.point_times_s.astype(np.float64) - t[0]) / (t[1] - t[0])
-        k = np.clip(np.floor(pos).astype(np.intp), 0, T.shape[0] - 2)
-        w = np.clip(pos - k, 0.0, 1.0)
-        # The blend of the two 3x4 poses, per point: 12 gathers, then one row at a time.
-        M0 = T[:-1, :3, :].reshape(-1, 12)[k]
-        M = M0 + w[:, None] * (T[1:, :3, :] - T[:-1, :3, :]).reshape(-1, 12)[k]
-        x, y, z = p[:, 0], p[:, 1], p[:, 2]
-        moved = np.stack(
-            [
-                M[:, 4 * i] * x + M[:, 4 * i + 1] * y + M[:, 4 * i + 2] * z + M[:, 4 * i + 3]
-                for i in range(3)
-            ],
-            axis=1,
-        )
-    with np.errstate(invalid="ignore"):
-        shift = np.linalg.norm(moved - p, axis=1)
-    finite = np.isfinite(shift)
-    largest = float(shift[finite].max()) if np.any(finite) else 0.0
-    return moved.astype(np.float32), largest
+        moved = _blended(p, motion.point_times_s, motion.times_s, T)
+    with np.errstate(invalid="ignore", over="ignore"):
+        d = moved - p
+        shift = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
+    finite = shift[np.isfinite(shift)]
+    largest = float(np.sqrt(finite.max(), dtype=np.float64)) if finite.size else 0.0
+    return np.ascontiguousarray(moved), largest
+
+
+def _transformed(X: npt.NDArray[np.float32], T: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """Return T X of (3, n) points, row by row (no BLAS threads for a 3x3 product)."""
+    out = np.empty_like(X)
+    for i in range(3):
+        out[i] = T[i, 0] * X[0] + T[i, 1] * X[1] + T[i, 2] * X[2] + T[i, 3]
+    return out
+
+
+def _blended(
+    p: npt.NDArray[np.float32],
+    times_s: npt.NDArray[np.float32],
+    samples_s: FloatArray,
+    T: npt.NDArray[np.float32],
+) -> npt.NDArray[np.float32]:
+    """Return (1 - w) T_k p + w T_k+1 p for each of the (N, 3) points, k and w from its
+    time.
+
+    The points are grouped by interval (a stable radix sort of small keys), so each
+    interval's two poses apply to a slice as scalars: 2x faster than gathering a
+    blended 3x4 matrix per point.
+    """
+    h = np.float32(samples_s[1] - samples_s[0])
+    pos = (times_s - np.float32(samples_s[0])) / h
+    # Times lie within the samples (they span min..max), so truncation is the floor.
+    k = np.clip(pos.astype(np.int16), 0, T.shape[0] - 2)
+    w = np.clip(pos - k, 0, 1).astype(np.float32)
+    order = np.argsort(k, kind="stable")
+    bounds = np.searchsorted(k[order], np.arange(T.shape[0]))
+    X, ws = p.T[:, order], w[order]  # (3, N): each coordinate contiguous
+    out = np.empty_like(X)
+    for j in range(T.shape[0] - 1):
+        s, e = bounds[j], bounds[j + 1]
+        A, D = T[j], T[j + 1] - T[j]
+        x, y, z, wj = X[0, s:e], X[1, s:e], X[2, s:e], ws[s:e]
+        for i in range(3):
+            out[i, s:e] = (A[i, 0] * x + A[i, 1] * y + A[i, 2] * z + A[i, 3]) + wj * (
+                D[i, 0] * x + D[i, 1] * y + D[i, 2] * z + D[i, 3]
+            )
+    moved = np.empty_like(p)
+    moved[order] = out.T
+    return moved
