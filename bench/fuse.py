@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import os
 import pickle
+import resource
 import shutil
 import subprocess
 import sys
@@ -92,6 +93,18 @@ def codec_floor(recording: Path, out: Path, views: tuple[str, ...], quality: int
                 view = np.concatenate([pixels] * shapes[name], axis=0)
                 data = cv2.imencode(".jpg", view, params)[1].tobytes()
                 w.write(f"/floor/{name}", CompressedImage(format="jpeg", data=data), m.log_time)
+
+
+SUBPROCESS_RUNS = ("today", "off")
+
+
+def _cpu(run: str) -> float:
+    """Return the CPU seconds so far of this process, or of its finished children for a
+    run in a subprocess (user + system)."""
+    if run not in SUBPROCESS_RUNS:
+        return time.process_time()
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def fuse_in_subprocess(code: Path, recording: Path, out: Path, *extra: str) -> None:
@@ -179,9 +192,9 @@ def main(argv: list[str] | None = None) -> int:
         cpu = dict.fromkeys(runs, float("inf"))
         for _ in range(max(1, args.repeat)):
             for name, run in runs.items():
-                before = time.process_time()
+                before = _cpu(name)
                 best[name] = min(best[name], best_of(run, 1, setup=clean))
-                cpu[name] = min(cpu[name], time.process_time() - before)
+                cpu[name] = min(cpu[name], _cpu(name) - before)
         n = args.frames
         print(
             f"### mcapfuse fuse: {n} KITTI frames (1242x375 PNG + 120k-point scans), "
@@ -198,8 +211,9 @@ def main(argv: list[str] | None = None) -> int:
         }
         for name, sec in best.items():
             ratio = f"{sec / best['floor']:.2f}x" if "floor" in best else "-"
-            # The CPU of this process's threads: the workers' of a pool are not counted.
-            alone = name not in ("many", "today", "off") or cores == 1
+            # The CPU of this process's threads (of the child, run in a subprocess): the
+            # workers' of a pool are not counted.
+            alone = name != "many" or cores == 1
             cpu_ms = f"{1e3 * cpu[name] / n:.1f}" if alone else "-"
             cpu_ratio = f"{cpu[name] / cpu['floor']:.2f}x" if alone and "floor" in cpu else "-"
             print(
@@ -208,7 +222,11 @@ def main(argv: list[str] | None = None) -> int:
         print()
         if "today" in best and "off" in best:
             off_today = best["off"] / best["today"]
-            print(f"--deskew off / today: {off_today:.3f} ({100 * (off_today - 1):+.1f} %)\n")
+            off_today_cpu = cpu["off"] / cpu["today"]
+            print(
+                f"--deskew off / today: wall {off_today:.3f} ({100 * (off_today - 1):+.1f} %), "
+                f"CPU {off_today_cpu:.3f} ({100 * (off_today_cpu - 1):+.1f} %)\n"
+            )
         main_ms, worker_ms, size, points = deskew_cost(drive)
         per_frame = best.get("one", best.get("off", float("nan"))) / n * 1e3
         print("| de-skew step, a frame | ms | share of a fuse --workers 1 frame |")
