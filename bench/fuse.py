@@ -19,7 +19,7 @@ ratio is printed (the subprocesses' start-up, the same for both, is in both).
 The cost of de-skewing (`--deskew`, mcapfuse.fusion.motion) a frame: on the real scans,
 each with azimuth times over a 100 ms sweep and a 10 m/s /tf trajectory at 10 Hz, the
 main process's `scan_motion` (16 /tf lookups) and the worker's `apply_motion` (the blend
-per point), median of the frames, and the bytes the motion adds to a frame's task.
+per point), median CPU time of the frames, and the bytes the motion adds to a frame's task.
 
 Then the peak RSS of `mcapfuse fuse --workers 1` in a subprocess on recordings of
 --memory-frames (default 100 and 1000) frames: flat means it does not grow with length
@@ -116,8 +116,8 @@ def fuse_in_subprocess(code: Path, recording: Path, out: Path, *extra: str) -> N
 
 
 def deskew_cost(drive: Path) -> tuple[float, float, int, int]:
-    """Return the median ms a frame of scan_motion and of apply_motion over the drive's
-    scans, the bytes a frame's motion pickles to, and the points of a scan."""
+    """Return the median CPU ms a frame of scan_motion and of apply_motion over the
+    drive's scans, the bytes a frame's motion pickles to, and the points of a scan."""
     tree = TransformTree()
     base = 10**18
     for i in range(-10, 11):  # 10 m/s along x at 10 Hz, 1 s either side of the scans
@@ -128,11 +128,11 @@ def deskew_cost(drive: Path) -> tuple[float, float, int, int]:
         xyz = np.fromfile(path, np.float32).reshape(-1, 4)[:, :3].copy()
         a = np.arctan2(xyz[:, 1].astype(np.float64), xyz[:, 0].astype(np.float64))
         times = np.rint((a + np.pi) / (2 * np.pi) * 1e8 - 5e7).astype(np.int64)
-        start = time.perf_counter()
+        start = time.process_time()
         motion = scan_motion(tree, "velo", "world", base, base + 10_000_000, times)
-        mid = time.perf_counter()
+        mid = time.process_time()
         apply_motion(xyz, motion)
-        end = time.perf_counter()
+        end = time.process_time()
         main_ms.append(1e3 * (mid - start))
         worker_ms.append(1e3 * (end - mid))
         size, n = len(pickle.dumps(motion)), len(xyz)
@@ -190,8 +190,11 @@ def main(argv: list[str] | None = None) -> int:
         # Round by round, so a slow spell of the machine hits every run alike.
         best = dict.fromkeys(runs, float("inf"))
         cpu = dict.fromkeys(runs, float("inf"))
-        for _ in range(max(1, args.repeat)):
-            for name, run in runs.items():
+        for round_ in range(max(1, args.repeat)):
+            # Every other round backwards: a run is not always the one after another
+            # (whose output the system may still be writing back).
+            order = list(runs.items())
+            for name, run in order if round_ % 2 == 0 else order[::-1]:
                 before = _cpu(name)
                 best[name] = min(best[name], best_of(run, 1, setup=clean))
                 cpu[name] = min(cpu[name], _cpu(name) - before)
@@ -228,8 +231,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"CPU {off_today_cpu:.3f} ({100 * (off_today_cpu - 1):+.1f} %)\n"
             )
         main_ms, worker_ms, size, points = deskew_cost(drive)
-        per_frame = best.get("one", best.get("off", float("nan"))) / n * 1e3
-        print("| de-skew step, a frame | ms | share of a fuse --workers 1 frame |")
+        per_frame = cpu.get("one", cpu.get("off", float("nan"))) / n * 1e3
+        print("| de-skew step, a frame | CPU ms | share of a fuse --workers 1 frame's CPU |")
         print("|---|---:|---:|")
         for what, ms in (
             ("scan_motion (main process)", main_ms),
