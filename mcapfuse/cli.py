@@ -511,13 +511,15 @@ def _add_fleet(sub: Any, common: argparse.ArgumentParser) -> None:
 def _add_discovery(
     p: _Container,
     *,
-    lidar: str = "the point cloud topic (default: found)",
+    lidar: str = "a point cloud topic to fuse (repeat; default: every one)",
     camera: str = "an image topic (repeat)",
     calibration: bool = True,
+    lidars: bool = True,
 ) -> None:
-    """Add the options that choose the recording's channels (fuse, degrade, fleet fuse)."""
+    """Add the options that choose the recording's channels (fuse, degrade, fleet fuse);
+    `lidars`: --lidar may be repeated (fuse), else it names one LiDAR (degrade)."""
     g = p.add_argument_group("channels")
-    g.add_argument("--lidar", metavar="TOPIC", help=lidar)
+    g.add_argument("--lidar", metavar="TOPIC", action="append" if lidars else "store", help=lidar)
     g.add_argument("--camera", metavar="TOPIC", action="append", help=camera)
     if calibration:
         g.add_argument("--calibration", metavar="TOPIC", help="the calibration topic")
@@ -648,7 +650,7 @@ def _fuse_options(args: argparse.Namespace) -> FuseOptions:
     from .fusion.frame import RenderOptions
 
     return FuseOptions(
-        lidar=args.lidar,
+        lidars=tuple(args.lidar) if args.lidar else None,
         cameras=tuple(args.camera) if args.camera else None,
         calibration=args.calibration,
         max_sync_ms=args.max_sync_ms,
@@ -751,6 +753,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_discovery(
         g,
         lidar="the point cloud topic (default: the only one)",
+        lidars=False,
         camera="an image topic to degrade (repeat; default all; the first is the frame clock)",
         calibration=False,
     )

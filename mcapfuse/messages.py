@@ -6,7 +6,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 
 from ._generated.mcapfuse.AnomalyScore_pb2 import AnomalyScore
 from ._generated.mcapfuse.DegradationLabel_pb2 import DegradationCondition, DegradationLabel
-from ._generated.mcapfuse.FusionMetrics_pb2 import FusionMetrics
+from ._generated.mcapfuse.FusionMetrics_pb2 import FusionMetrics, LidarContribution
 
 __all__ = [
     "GROUND_TRUTH_TOPIC",
@@ -14,6 +14,7 @@ __all__ = [
     "DegradationCondition",
     "DegradationLabel",
     "FusionMetrics",
+    "LidarContribution",
     "timestamp",
 ]
 

@@ -184,12 +184,15 @@ def summarise(cameras: Sequence[CameraFrames]) -> Summary:
 
 
 def message_fields(msg: Any) -> dict[str, Any]:
-    """Return every field of a metrics or anomaly message (zeros included), time as ns."""
+    """Return every field of a metrics or anomaly message (zeros included), time as ns;
+    a repeated message field (FusionMetrics.lidars) as a list of such dicts."""
     out: dict[str, Any] = {}
     for f in msg.DESCRIPTOR.fields:
         value = getattr(msg, f.name)
         if f.name == "timestamp":
             out["timestamp_ns"] = value.seconds * 1_000_000_000 + value.nanos
+        elif f.is_repeated and f.message_type is not None:
+            out[f.name] = [message_fields(v) for v in value]
         else:
             out[f.name] = list(value) if f.is_repeated else value
     return out

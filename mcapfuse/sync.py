@@ -54,6 +54,13 @@ every waiting image's stamp - max_sync) and the latest stamped before that, the 
 in force; those logged more than 2 LAG_LIMIT_NS ago go but that one: a latched
 calibration is held for the whole recording, per-image ones about as long as scans.
 
+Several LiDARs. A pairing made for several LiDARs (`Pairing(max_sync_ns, lidars)`)
+pairs each image with each LiDAR's nearest scan by the rules above, each LiDAR with its
+own scans and lag bound, and decides the image once every LiDAR's choice is final (or
+its log time + LAG_LIMIT_NS has passed). A LiDAR that stops publishing holds images
+back by its lag bound at most (LAG_SLACK_NS beyond its largest lag so far), then its
+share of each image is decided as missing; the image is paired when any LiDAR is.
+
 Ordering. `ReorderBuffer` takes output keyed by (log time, arrival, ...) in any order
 and releases it in key order up to a watermark (the key of the oldest input that may
 still produce output), so the output is in log-time order whatever the workers do.
@@ -65,7 +72,7 @@ import bisect
 import heapq
 import itertools
 from collections import deque
-from collections.abc import Hashable, Iterator
+from collections.abc import Hashable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -90,19 +97,31 @@ CalibT = TypeVar("CalibT")
 
 @dataclass(frozen=True)
 class Decision(Generic[ImageT, ScanT, CalibT]):
-    """What became of one image: its scan (None: unpaired) and why, and its calibration.
+    """What became of one image: its scan per LiDAR (None: none of it) and why, and its
+    calibration.
 
-    `offset_ns` is the image's stamp minus the nearest held scan's (None when no scan
-    was held); `reason` is "" when paired, else "no scan within max_sync" or "clock".
-    `calibration` is the one its stamp chose (None: the image named no calibration key,
-    or none of its key came in time), whether or not it is paired.
+    `scans` and `offsets_ns` follow the pairing's LiDARs in order; an offset is the
+    image's stamp minus the nearest held scan's of that LiDAR (None when none was held).
+    `reason` is "" when paired with at least one scan, else "no scan" (within max_sync)
+    or "clock". `calibration` is the one its stamp chose (None: the image named no
+    calibration key, or none of its key came in time), whether or not it is paired.
     """
 
     image: ImageT
-    scan: ScanT | None
-    offset_ns: int | None
+    scans: tuple[ScanT | None, ...]
+    offsets_ns: tuple[int | None, ...]
     reason: str = ""
     calibration: CalibT | None = None
+
+    @property
+    def scan(self) -> ScanT | None:
+        """Return the scan of the first LiDAR (the only one of a one-LiDAR pairing)."""
+        return self.scans[0]
+
+    @property
+    def offset_ns(self) -> int | None:
+        """Return the offset of the first LiDAR's nearest scan (see `scans`)."""
+        return self.offsets_ns[0]
 
 
 @dataclass(frozen=True)
@@ -129,7 +148,7 @@ class _Waiting(Generic[ImageT]):
     stamp_ns: int
     log_time_ns: int
     key: Hashable | None  # of its calibration stream; None: it needs none
-    clock: Decision[ImageT, Any, Any] | None = None  # clock off: its (unpaired) scan decision
+    clock: tuple[int | None, ...] | None = None  # clock off: its nearest offsets, per LiDAR
     choice: _Choice[Any] | None = None
     version: int = -1  # of its key's stream when `choice` was made
     decided: Decision[ImageT, Any, Any] | None = None
@@ -195,11 +214,38 @@ class _Calibrations(Generic[CalibT]):
             held[in_force:] = [h for h in held[in_force:] if h.log_time_ns >= stale_ns]
 
 
-class Pairing(Generic[ImageT, ScanT, CalibT]):
-    """Pair images with scans and calibrations as the module's docstring says; bounded
-    memory.
+class _Scans(Generic[ScanT]):
+    """The scans held of one LiDAR, in arrival order, its newest stamp and lag bound."""
 
-    Feed every scan, calibration and image in log-time order (`add_scan`,
+    def __init__(self) -> None:
+        self.held: deque[tuple[int, int, ScanT]] = deque()  # (stamp, log time, scan)
+        self.newest_ns: int | None = None
+        self.lag = _Lag()
+
+    def add(self, scan: ScanT, stamp_ns: int, log_time_ns: int) -> None:
+        self.lag.see(stamp_ns, log_time_ns)
+        self.held.append((stamp_ns, log_time_ns, scan))
+        if self.newest_ns is None or stamp_ns > self.newest_ns:
+            self.newest_ns = stamp_ns
+
+    def nearest(self, stamp_ns: int) -> tuple[int, int, ScanT] | None:
+        """Return the held scan nearest `stamp_ns` (ties: the earlier stamp, then the
+        first received), or None."""
+        return min(self.held, key=lambda s: (abs(s[0] - stamp_ns), s[0]), default=None)
+
+    def release(self, cutoff_ns: int, stale_ns: int) -> None:
+        """Drop the scans stamped before cutoff_ns, or logged before stale_ns."""
+        held = self.held
+        while held and (held[0][0] < cutoff_ns or held[0][1] < stale_ns):
+            held.popleft()
+
+
+class Pairing(Generic[ImageT, ScanT, CalibT]):
+    """Pair images with each LiDAR's scans and with calibrations as the module's
+    docstring says; bounded memory.
+
+    `lidars` names the LiDARs (any hashable keys; one, None, by default). Feed every
+    scan (with its LiDAR's key), calibration and image in log-time order (`add_scan`,
     `add_calibration`, `add_image`) and tell it the time when any other message arrives
     (`advance`); each returns the decisions made, in arrival order. `finish` decides
     the rest.
@@ -208,21 +254,22 @@ class Pairing(Generic[ImageT, ScanT, CalibT]):
     CLOCK = "clock"
     NO_SCAN = "no scan"
 
-    def __init__(self, max_sync_ns: int) -> None:
+    def __init__(self, max_sync_ns: int, lidars: Sequence[Hashable] = (None,)) -> None:
+        if not lidars or len(set(lidars)) != len(lidars):
+            raise ValueError(f"a pairing needs distinct LiDARs, got {lidars!r}")
         self.max_sync_ns = max_sync_ns
-        self._scans: deque[tuple[int, int, ScanT]] = deque()  # (stamp, log time, scan)
-        self._newest_scan_ns: int | None = None
+        self.lidars = tuple(lidars)
+        self._scans: dict[Hashable, _Scans[ScanT]] = {k: _Scans() for k in self.lidars}
         self._waiting: deque[_Waiting[ImageT]] = deque()
         self._calibrations: dict[Hashable, _Calibrations[CalibT]] = {}
         self._arrivals = itertools.count()
-        self._lidar = _Lag()
         self._camera = _Lag()
         self._now = -(2**63)
 
     @property
     def held_scans(self) -> int:
-        """Return how many scans are held."""
-        return len(self._scans)
+        """Return how many scans are held, over every LiDAR."""
+        return sum(len(s.held) for s in self._scans.values())
 
     @property
     def held_images(self) -> int:
@@ -244,14 +291,14 @@ class Pairing(Generic[ImageT, ScanT, CalibT]):
         return self._decide(final=False)
 
     def add_scan(
-        self, scan: ScanT, stamp_ns: int, log_time_ns: int
+        self, scan: ScanT, stamp_ns: int, log_time_ns: int, lidar: Hashable = None
     ) -> list[Decision[ImageT, ScanT, CalibT]]:
-        """Take a scan; return what it decides."""
+        """Take a scan of LiDAR `lidar` (one of the pairing's); return what it decides.
+
+        Raises KeyError for a LiDAR the pairing was not made for.
+        """
         self._now = max(self._now, log_time_ns)
-        self._lidar.see(stamp_ns, log_time_ns)
-        self._scans.append((stamp_ns, log_time_ns, scan))
-        if self._newest_scan_ns is None or stamp_ns > self._newest_scan_ns:
-            self._newest_scan_ns = stamp_ns
+        self._scans[lidar].add(scan, stamp_ns, log_time_ns)
         return self._decide(final=False)
 
     def add_calibration(
@@ -278,7 +325,7 @@ class Pairing(Generic[ImageT, ScanT, CalibT]):
         self._now = max(self._now, log_time_ns)
         waiting = _Waiting(image, stamp_ns, log_time_ns, calibration_key)
         if stamp_ns - log_time_ns > max(self.max_sync_ns, 0):  # taken after it was logged
-            waiting.clock = Decision(image, None, self._nearest_offset(stamp_ns), self.CLOCK)
+            waiting.clock = self._nearest_offsets(stamp_ns)
         else:
             self._camera.see(stamp_ns, log_time_ns)
         self._waiting.append(waiting)
@@ -298,11 +345,15 @@ class Pairing(Generic[ImageT, ScanT, CalibT]):
     def _scan_final(self, w: _Waiting[ImageT]) -> bool:
         if w.clock is not None:
             return True
+        return all(self._lidar_final(w, scans) for scans in self._scans.values())
+
+    def _lidar_final(self, w: _Waiting[ImageT], scans: _Scans[ScanT]) -> bool:
+        """Return whether no scan of this LiDAR still to come can be nearer w's stamp."""
         if self._now > w.log_time_ns and (
-            self._newest_scan_ns is not None and self._newest_scan_ns >= w.stamp_ns
+            scans.newest_ns is not None and scans.newest_ns >= w.stamp_ns
         ):
             return True
-        return self._now > w.stamp_ns + self.max_sync_ns + self._lidar.bound
+        return self._now > w.stamp_ns + self.max_sync_ns + scans.lag.bound
 
     def _calibration_final(self, w: _Waiting[ImageT]) -> bool:
         choice = self._choice(w)
@@ -327,20 +378,23 @@ class Pairing(Generic[ImageT, ScanT, CalibT]):
     def _pair(self, w: _Waiting[ImageT]) -> Decision[ImageT, ScanT, CalibT]:
         choice = self._choice(w)
         calibration = None if choice is None or choice.held is None else choice.held.calibration
+        none = (None,) * len(self.lidars)
         if w.clock is not None:
-            return Decision(w.image, None, w.clock.offset_ns, self.CLOCK, calibration)
+            return Decision(w.image, none, w.clock, self.CLOCK, calibration)
         t = w.stamp_ns
-        best = min(self._scans, key=lambda s: (abs(s[0] - t), s[0]), default=None)
-        if best is None:
-            return Decision(w.image, None, None, self.NO_SCAN, calibration)
-        offset = t - best[0]
-        if abs(offset) > self.max_sync_ns:
-            return Decision(w.image, None, offset, self.NO_SCAN, calibration)
-        return Decision(w.image, best[2], offset, "", calibration)
+        chosen: list[ScanT | None] = []
+        offsets: list[int | None] = []
+        for scans in self._scans.values():
+            best = scans.nearest(t)
+            offsets.append(None if best is None else t - best[0])
+            near = best is not None and abs(t - best[0]) <= self.max_sync_ns
+            chosen.append(best[2] if near and best is not None else None)
+        reason = "" if any(s is not None for s in chosen) else self.NO_SCAN
+        return Decision(w.image, tuple(chosen), tuple(offsets), reason, calibration)
 
-    def _nearest_offset(self, stamp_ns: int) -> int | None:
-        best = min(self._scans, key=lambda s: (abs(s[0] - stamp_ns), s[0]), default=None)
-        return None if best is None else stamp_ns - best[0]
+    def _nearest_offsets(self, stamp_ns: int) -> tuple[int | None, ...]:
+        nearest = (scans.nearest(stamp_ns) for scans in self._scans.values())
+        return tuple(None if best is None else stamp_ns - best[0] for best in nearest)
 
     def _decide(self, *, final: bool) -> list[Decision[ImageT, ScanT, CalibT]]:
         for w in self._waiting:
@@ -367,8 +421,8 @@ class Pairing(Generic[ImageT, ScanT, CalibT]):
                 if w.key is not None:
                     by_key[w.key] = min(by_key.get(w.key, cutoff), wants)
         stale = self._now - 2 * LAG_LIMIT_NS  # whatever its stamp says
-        while self._scans and (self._scans[0][0] < scan_cutoff or self._scans[0][1] < stale):
-            self._scans.popleft()
+        for scans in self._scans.values():
+            scans.release(scan_cutoff, stale)
         for key, stream in self._calibrations.items():
             stream.release(by_key.get(key, cutoff), stale)
 

@@ -8,6 +8,7 @@ optical frame, and /tf_static hanging both off base_link.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -194,6 +195,136 @@ def write_bag(
                 width=wd,
                 distortion_model=distortion_model,
                 d=np.asarray(D, dtype=np.float64),
+                k=K.reshape(-1).copy(),
+                r=np.eye(3).reshape(-1),
+                p=np.hstack([K, np.zeros((3, 1))]).reshape(-1),
+                binning_x=0,
+                binning_y=0,
+                roi=ROI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+            )
+            w.write(c_ci, t, ts.serialize_cdr(info, CameraInfo.__msgtype__))
+    return next(path.glob("*.mcap"))
+
+
+@dataclass(frozen=True)
+class Mount:
+    """One LiDAR of a rig cut from KITTI's Velodyne: the points whose azimuth (degrees,
+    from the Velodyne's +x axis towards +y, in [-180, 180)) is in [azimuth_from,
+    azimuth_to), expressed in its own frame, whose pose in the Velodyne's is
+    T_velo_sensor. From frame `lost_from` on it publishes nothing, from `empty_from` on
+    empty clouds; `tf`: False leaves its transform off /tf_static."""
+
+    topic: str
+    frame: str
+    T_velo_sensor: np.ndarray
+    azimuth_from: float
+    azimuth_to: float
+    lost_from: int | None = None
+    empty_from: int | None = None
+    tf: bool = True
+
+    def share(self, xyz_velo: np.ndarray) -> np.ndarray:
+        """Return which points of a Velodyne scan (N, 3) are its own."""
+        azimuth = np.degrees(np.arctan2(xyz_velo[:, 1].astype(np.float64), xyz_velo[:, 0]))
+        return (azimuth >= self.azimuth_from) & (azimuth < self.azimuth_to)
+
+    def points(self, xyz_velo: np.ndarray) -> np.ndarray:
+        """Return the (M, 3) float32 points of its share of a Velodyne scan, in its frame."""
+        R, t = self.T_velo_sensor[:3, :3], self.T_velo_sensor[:3, 3]
+        mine = xyz_velo[self.share(xyz_velo)].astype(np.float64)
+        return ((mine - t) @ R).astype(np.float32)
+
+
+def write_rig_bag(
+    path: Path,
+    scans: Sequence[Path],
+    images: Sequence[Path],
+    T_velo_cam: np.ndarray,
+    K: np.ndarray,
+    mounts: Sequence[Mount],
+    *,
+    period_ns: int = 100_000_000,
+    t0_ns: int = 1_600_000_000_000_000_000,
+) -> Path:
+    """Write a ROS 2 bag of several LiDARs (`mounts`, x, y, z, intensity float32 each) and
+    one camera (CompressedImage PNG, CameraInfo P = [K | 0]); /tf_static hangs every
+    sensor off base_link, which is the Velodyne's frame. Return the .mcap file."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+    PointField, PointCloud2 = T["sensor_msgs/msg/PointField"], T["sensor_msgs/msg/PointCloud2"]
+    CompressedImage, CameraInfo = T["sensor_msgs/msg/CompressedImage"], T["sensor_msgs/msg/CameraInfo"]
+    ROI = T["sensor_msgs/msg/RegionOfInterest"]
+    TFMessage, Stamped = T["tf2_msgs/msg/TFMessage"], T["geometry_msgs/msg/TransformStamped"]
+    Transform, Vector3 = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/Vector3"]
+    Quaternion = T["geometry_msgs/msg/Quaternion"]
+
+    def header(t: int, frame: str) -> MsgType:
+        return Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id=frame)
+
+    def tf(child: str, M: np.ndarray) -> MsgType:
+        return Stamped(
+            header=header(t0_ns, "base_link"),
+            child_frame_id=child,
+            transform=Transform(
+                translation=Vector3(x=M[0, 3], y=M[1, 3], z=M[2, 3]),
+                rotation=Quaternion(*quaternion(M[:3, :3])),
+            ),
+        )
+
+    fields = [
+        PointField(name=n, offset=4 * i, datatype=7, count=1)
+        for i, n in enumerate(("x", "y", "z", "intensity"))
+    ]
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c_tf = w.add_connection("/tf_static", TFMessage.__msgtype__, typestore=ts)
+        c_pc = {
+            m.topic: w.add_connection(m.topic, PointCloud2.__msgtype__, typestore=ts)
+            for m in mounts
+        }
+        c_im = w.add_connection(
+            "/camera/front/image_raw/compressed", CompressedImage.__msgtype__, typestore=ts
+        )
+        c_ci = w.add_connection("/camera/front/camera_info", CameraInfo.__msgtype__, typestore=ts)
+        transforms = [tf(m.frame, m.T_velo_sensor) for m in mounts if m.tf]
+        transforms.append(tf("camera_front_optical", T_velo_cam))
+        msg = TFMessage(transforms=transforms)
+        w.write(c_tf, t0_ns, ts.serialize_cdr(msg, TFMessage.__msgtype__))
+        for i, (scan, image) in enumerate(zip(scans, images, strict=True)):
+            t = t0_ns + i * period_ns
+            raw = np.fromfile(scan, np.float32).reshape(-1, 4)
+            for m in mounts:
+                if m.lost_from is not None and i >= m.lost_from:
+                    continue
+                intensity = raw[m.share(raw[:, :3]), 3]
+                pts = np.column_stack([m.points(raw[:, :3]), intensity]).astype(np.float32)
+                if m.empty_from is not None and i >= m.empty_from:
+                    pts = pts[:0]
+                cloud = PointCloud2(
+                    header=header(t, m.frame),
+                    height=1,
+                    width=len(pts),
+                    fields=fields,
+                    is_bigendian=False,
+                    point_step=16,
+                    row_step=16 * len(pts),
+                    data=np.ascontiguousarray(pts).view(np.uint8).reshape(-1),
+                    is_dense=True,
+                )
+                w.write(c_pc[m.topic], t, ts.serialize_cdr(cloud, PointCloud2.__msgtype__))
+            png = np.frombuffer(image.read_bytes(), np.uint8)
+            img = CompressedImage(header=header(t, "camera_front_optical"), format="png", data=png)
+            w.write(c_im, t, ts.serialize_cdr(img, CompressedImage.__msgtype__))
+            h, wd = imread(image).shape[:2]
+            info = CameraInfo(
+                header=header(t, "camera_front_optical"),
+                height=h,
+                width=wd,
+                distortion_model="plumb_bob",
+                d=np.zeros(5),
                 k=K.reshape(-1).copy(),
                 r=np.eye(3).reshape(-1),
                 p=np.hstack([K, np.zeros((3, 1))]).reshape(-1),

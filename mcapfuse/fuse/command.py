@@ -52,7 +52,7 @@ def list_channels(path: Path, options: FuseOptions = FuseOptions()) -> str:
 def _discover(summary: Summary, path: Path, options: FuseOptions) -> Discovery:
     return discover(
         summary,
-        lidar=options.lidar,
+        lidars=list(options.lidars) if options.lidars else None,
         cameras=list(options.cameras) if options.cameras else None,
         calibration=options.calibration,
         path=str(path),
@@ -137,7 +137,7 @@ def fuse(
             finish_output(writer, rec, records, copy_records=copy_messages)
     _warn_about(rec.path, fuser, options)
     unscored = fuser.unscored(run_record) if defer_scores else None
-    return FuseSummary(out, disc.lidar_topic, fuser.summary, fuser.scan_count, tables, unscored)
+    return FuseSummary(out, disc.lidar_topics, fuser.summary, fuser.scan_count, tables, unscored)
 
 
 def _check_not_fused(path: Path, disc: Discovery, options: FuseOptions) -> None:
@@ -170,10 +170,10 @@ def _window_read(
 ) -> WindowRead | None:
     """Return how the pass reads `window` (None: the whole recording): the calibrations
     and latched channels in force at its start (not the fused images and scans), the
-    transforms per child frame, the scans within max_sync_ms outside it."""
+    transforms per child frame, every LiDAR's scans within max_sync_ms outside it."""
     if window is None:
         return None
-    sensors = {disc.lidar_topic, *(c.image_topic for c in disc.cameras)}
+    sensors = {*disc.lidar_topics, *(c.image_topic for c in disc.cameras)}
     latched = {c.topic for c in disc.channels if c.kind == "calibration"}
     latched |= {c.topic for c in summary.channels.values() if is_latched(c)}
     transforms = frozenset(disc.transform_topics)
@@ -181,7 +181,7 @@ def _window_read(
         window,
         latched=frozenset(latched - transforms - sensors),
         transforms=transforms,
-        margin=frozenset({disc.lidar_topic}),
+        margin=frozenset(disc.lidar_topics),
         margin_ns=int(options.max_sync_ms * 1e6),
     )
 
@@ -214,6 +214,11 @@ def _warn_about(path: Path, fuser: FusePass, options: FuseOptions) -> None:
             warn(f"camera {c.name}: {c.clock_off} of {c.images} images {_clock_off(options)}")
         if c.skipped:
             warn(f"camera {c.name}: {c.skipped} frames skipped: {'; '.join(c.skip_reasons)}")
+        for topic, n in c.lidar_missing.items():
+            warn(
+                f"camera {c.name}: {n} of {c.fused} fused frames without LiDAR {topic} "
+                f"({c.lidar_reasons[topic]})"
+            )
 
 
 def _clock_off(options: FuseOptions) -> str:
@@ -245,10 +250,8 @@ def _nothing_fused(path: Path, disc: Discovery, fuser: FusePass) -> str:
         if t not in fuser.image_topics  # those are among the skipped frames already
     )
     return (
-        f"{path}: no frame could be fused ({fuser.scan_count} scans on {disc.lidar_topic}; "
-        + "; ".join(parts)
-        + bad
-        + ")"
+        f"{path}: no frame could be fused ({fuser.scan_count} scans on "
+        f"{', '.join(disc.lidar_topics)}; " + "; ".join(parts) + bad + ")"
     )
 
 
@@ -259,7 +262,7 @@ def _run_metadata(path: Path, options: FuseOptions, disc: Discovery) -> dict[str
         "command": "fuse",
         "version": __version__,
         "input": path.name,
-        "lidar_topic": disc.lidar_topic,
+        "lidar_topic": disc.lidar_label,
         "cameras": json.dumps({c.name: c.image_topic for c in disc.cameras}),
         "options": json.dumps(opts, sort_keys=True),
     }

@@ -1,16 +1,17 @@
 """The fuse pass: pairing, then frames fused by the pool, then their drift window and
 metrics messages, in log-time order.
 
-Each camera image is paired with the scan nearest its stamp (within max_sync_ms) and
-with the calibration its stamp says, whenever either was logged (mcapfuse.sync, shared
-with degrade, says which, when an image is decided and how long scans and calibrations
-are kept), then becomes a `FrameTask` fused by the worker pool (fuse.pool). Results come
-back in submission order; a camera's frame waits for the frames after it that complete
-its drift window (DRIFT_WINDOW, centred), then its metrics message is made. Everything
-goes through the engine's ordered output (mcapfuse.recording.pipeline) keyed by (log
-time, arrival sequence), released up to the oldest frame still waiting or in flight, so
-the output is in log-time order and identical for any number of workers. Memory holds a
-few frames, whatever the recording's length.
+Each camera image is paired with each LiDAR's scan nearest its stamp (within
+max_sync_ms) and with the calibration its stamp says, whenever either was logged
+(mcapfuse.sync, shared with degrade, says which, when an image is decided and how long
+scans and calibrations are kept), then becomes a `FrameTask` fused by the worker pool
+(fuse.pool). Results come back in submission order; a camera's frame waits for the
+frames after it that complete its drift window (DRIFT_WINDOW, centred), then its metrics
+message is made. Everything goes through the engine's ordered output
+(mcapfuse.recording.pipeline) keyed by (log time, arrival sequence), released up to the
+oldest frame still waiting or in flight, so the output is in log-time order and
+identical for any number of workers. Memory holds a few frames, whatever the recording's
+length.
 """
 
 from __future__ import annotations
@@ -25,11 +26,11 @@ from mcap.records import Channel, Message, Schema
 
 from ..errors import CalibrationError, RecordingError
 from ..fusion.alignment import DriftEstimate, frame_drift
-from ..fusion.frame import FrameResult, FrameTask
+from ..fusion.frame import FrameResult, FrameTask, LidarScan
 from ..geometry import TransformTree
 from ..lens import check_camera
 from ..memory import TRIM_EVERY, release_free_memory
-from ..messages import FusionMetrics
+from ..messages import FusionMetrics, LidarContribution
 from ..recording.build import timestamp
 from ..recording.discover import Discovery
 from ..recording.pipeline import (
@@ -71,9 +72,21 @@ class _PendingImage:
     log_time_ns: int
 
 
+def _lidar_scan(topic: str, cloud: PointCloud, T: Any, offset_ns: int) -> LidarScan:
+    """Return a scan of LiDAR `topic` for a frame task, T its extrinsic to the camera."""
+    return LidarScan(
+        topic=topic,
+        xyz=np.asarray(cloud.xyz, dtype=np.float32),  # a view; pickling copies it
+        intensity=cloud.field("intensity"),
+        T_cam_lidar=T,
+        sync_offset_ms=offset_ns / 1e6,
+        ring=cloud.field("ring"),
+    )
+
+
 def needed_topics(disc: Discovery) -> list[str]:
-    """Return the topics the pass itself reads: LiDAR, images, calibrations, transforms."""
-    topics = {disc.lidar_topic, *disc.transform_topics}
+    """Return the topics the pass itself reads: LiDARs, images, calibrations, transforms."""
+    topics = {*disc.lidar_topics, *disc.transform_topics}
     topics |= {c.image_topic for c in disc.cameras}
     topics |= {c.topic for c in disc.channels if c.kind == "calibration"}
     return sorted(topics)
@@ -106,8 +119,9 @@ class FusePass:
         self.max_sync_ns = int(options.max_sync_ms * 1e6)
         self.tree = TransformTree()
         # Calibrations paired as (model, the topic it came on).
+        self.lidar_topics = disc.lidar_topics
         self.pairing: Pairing[_PendingImage, PointCloud, tuple[CameraModel, str]] = Pairing(
-            self.max_sync_ns
+            self.max_sync_ns, self.lidar_topics
         )
         self.out: OrderedOutput[tuple[int, ...]] = OrderedOutput(writer)
         self.seq = 0
@@ -170,7 +184,7 @@ class FusePass:
 
     def decoded_topics(self) -> set[str]:
         """Return the topics whose messages `feed` wants decoded."""
-        return {self.disc.lidar_topic, *self.image_topics, *self.disc.transform_topics} | (
+        return {*self.lidar_topics, *self.image_topics, *self.disc.transform_topics} | (
             self.calib_topics
         )
 
@@ -180,12 +194,14 @@ class FusePass:
         self._decided(self.pairing.advance(message.log_time))
         if self.copy_messages and self._kept(topic, message.log_time):
             self.out.push(self._next_key(message.log_time), Copied.of(schema, channel, message))
-        if topic == self.disc.lidar_topic:
+        if topic in self.lidar_topics:
             cloud = self._decoded(channel, decoded)
             if isinstance(cloud, PointCloud):
                 if self.window is None or message.log_time in self.window:
                     self.scan_count += 1
-                self._decided(self.pairing.add_scan(cloud, cloud.timestamp_ns, message.log_time))
+                self._decided(
+                    self.pairing.add_scan(cloud, cloud.timestamp_ns, message.log_time, topic)
+                )
         elif topic in self.image_topics:
             cam = self.image_topics[topic]
             index = self.frame_counter[cam.name]
@@ -232,55 +248,65 @@ class FusePass:
         """Submit the images just paired; count the others."""
         for d in decisions:
             p = d.image
-            offset_ms = None if d.offset_ns is None else d.offset_ns / 1e6
-            if d.scan is not None:
-                assert offset_ms is not None
-                self._submit(p, d.scan, offset_ms, d.calibration)
+            if d.reason == "":
+                self._submit(p, d)
                 continue
             s = self.summary[p.camera]
             if d.reason == Pairing.CLOCK:
                 s.clock_off += 1
                 continue
             s.unpaired += 1
-            if offset_ms is not None and (
-                s.nearest_unpaired_ms is None or abs(offset_ms) < abs(s.nearest_unpaired_ms)
-            ):
-                s.nearest_unpaired_ms = offset_ms
+            for offset_ns in d.offsets_ns:
+                offset_ms = None if offset_ns is None else offset_ns / 1e6
+                if offset_ms is not None and (
+                    s.nearest_unpaired_ms is None or abs(offset_ms) < abs(s.nearest_unpaired_ms)
+                ):
+                    s.nearest_unpaired_ms = offset_ms
 
     def _submit(
-        self,
-        p: _PendingImage,
-        scan: PointCloud,
-        offset_ms: float,
-        calibration: tuple[CameraModel, str] | None,
+        self, p: _PendingImage, d: Decision[_PendingImage, PointCloud, tuple[CameraModel, str]]
     ) -> None:
-        """Fuse an image paired with `scan` and `calibration` (its model and topic)."""
-        if calibration is None:
+        """Fuse an image with the scans it is paired with and its calibration (its model
+        and topic). With several LiDARs, one without a scan or a transform is left out
+        of the frame (counted per camera); the frame is skipped when none is left."""
+        if d.calibration is None:
             self._skip(p.camera, p.frame_index, self._no_calibration(p))
             return
-        model, calibration_topic = calibration
+        model, calibration_topic = d.calibration
         # A camera being fused with a calibration it cannot be projected with is an error
         # (exit 2), not a frame skipped: every frame of it would be wrong or missing.
         check_camera(model, calibration_topic)
         camera_frame = p.image.frame_id or model.frame_id
-        try:
-            T = self.tree.lookup(camera_frame, scan.frame_id, p.image.timestamp_ns)
-        except CalibrationError as err:  # e.g. the first /tf arrives after the first image
-            self._skip(p.camera, p.frame_index, str(err))
+        scans: list[LidarScan] = []
+        clouds: list[PointCloud] = []
+        missed: list[tuple[str, str]] = []
+        for topic, cloud, offset_ns in zip(self.lidar_topics, d.scans, d.offsets_ns, strict=True):
+            if cloud is None:
+                missed.append((topic, f"no scan within {self.options.max_sync_ms:g} ms"))
+                continue
+            assert offset_ns is not None
+            try:
+                T = self.tree.lookup(camera_frame, cloud.frame_id, p.image.timestamp_ns)
+            except CalibrationError as err:  # e.g. the first /tf arrives after the first image
+                missed.append((topic, str(err)))
+                continue
+            scans.append(_lidar_scan(topic, cloud, T, offset_ns))
+            clouds.append(cloud)
+        if not scans:
+            self._skip(p.camera, p.frame_index, "; ".join(reason for _, reason in missed))
             return
+        for topic, reason in missed:
+            self.summary[p.camera].lidar_missed(topic, reason)
         task = FrameTask(
             camera=p.camera,
             frame_index=p.frame_index,
             image=p.image,
-            xyz=np.asarray(scan.xyz, dtype=np.float32),  # a view; pickling copies it
-            intensity=scan.field("intensity"),
-            ring=scan.field("ring"),
-            T_cam_lidar=T,
+            scans=tuple(scans),
             model=model,
-            sync_offset_ms=offset_ms,
             options=self.options.render,
+            lidar_topics=self.lidar_topics if len(self.lidar_topics) > 1 else (),
         )
-        self.frames.submit(p, task, scan)
+        self.frames.submit(p, task, tuple(clouds))
         while self.frames.full():
             self._collect(block=True, one=True)
 
@@ -355,7 +381,7 @@ class FusePass:
             timestamp=stamp,
             frame_index=r.frame_index,
             camera_topic=self.summary[r.camera].image_topic,
-            lidar_topic=self.disc.lidar_topic,
+            lidar_topic=self.disc.lidar_label,
             sync_offset_ms=r.sync_offset_ms,
             coverage_delta_pct=delta,
             edge_alignment=float(r.alignment[0, centre]),
@@ -372,6 +398,7 @@ class FusePass:
             **asdict(r.metrics),
             **asdict(r.lidar),
             **asdict(r.quality),
+            lidars=[LidarContribution(**asdict(c)) for c in r.contributions],
         )
         views = {"overlay": r.overlay, "depth": r.depth, "panel": r.panel, "points": r.points}
         t, seq = p.key

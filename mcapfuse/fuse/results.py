@@ -30,7 +30,7 @@ __all__ = ["CameraSummary", "FuseOptions", "FuseSummary", "FusedFrame", "Unscore
 class FuseOptions:
     """Options of `mcapfuse fuse`."""
 
-    lidar: str | None = None
+    lidars: tuple[str, ...] | None = None
     cameras: tuple[str, ...] | None = None
     calibration: str | None = None
     max_sync_ms: float = 50.0
@@ -55,7 +55,7 @@ class FuseOptions:
 
     def __post_init__(self) -> None:
         """Refuse a bad value (UsageError naming the option) before any file is opened."""
-        check_text("--lidar", self.lidar)
+        check_topics("--lidar (lidars)", self.lidars)
         check_text("--calibration", self.calibration)
         check_topics("--camera (cameras)", self.cameras)
         check_positive("--max-sync-ms", self.max_sync_ms)
@@ -94,6 +94,15 @@ class CameraSummary:
     clock_off: int = 0  # images stamped after they were logged (by more than max_sync)
     skip_reasons: list[str] = field(default_factory=list)
     anomalies: int = 0
+    # With several LiDARs: the frames fused without a LiDAR, by topic, and why (the
+    # first reason of each: no scan within max_sync, no transform to the camera).
+    lidar_missing: dict[str, int] = field(default_factory=dict)
+    lidar_reasons: dict[str, str] = field(default_factory=dict)
+
+    def lidar_missed(self, topic: str, reason: str) -> None:
+        """Count a frame fused without LiDAR `topic`, for `reason`."""
+        self.lidar_missing[topic] = self.lidar_missing.get(topic, 0) + 1
+        self.lidar_reasons.setdefault(topic, reason)
 
 
 @dataclass
@@ -126,7 +135,7 @@ class FuseSummary:
     """
 
     output: Path
-    lidar_topic: str
+    lidar_topics: tuple[str, ...]
     cameras: dict[str, CameraSummary]
     scans: int = 0
     tables: dict[str, Any] = field(default_factory=dict)

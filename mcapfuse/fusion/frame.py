@@ -70,6 +70,8 @@ __all__ = [
     "VIEWS",
     "FrameResult",
     "FrameTask",
+    "LidarContribution",
+    "LidarScan",
     "RenderOptions",
     "fuse_frame",
     "parse_views",
@@ -174,24 +176,64 @@ class RenderOptions:
 
 
 @dataclass(frozen=True, eq=False)
-class FrameTask:
-    """Everything a worker needs to fuse one camera image with one scan.
+class LidarScan:
+    """One LiDAR's scan paired with a camera image.
 
-    xyz (N, 3) float32 points in the LiDAR frame, intensity (N,) or None, ring (N,) the
-    points' laser numbers (a PointCloud2 "ring" field) or None; T_cam_lidar 4x4 at the
-    image's time.
+    xyz (N, 3) float32 points in the LiDAR's own frame, intensity (N,) or None, ring (N,)
+    the points' laser numbers (a PointCloud2 "ring" field) or None; T_cam_lidar 4x4 (the
+    LiDAR's frame to the camera's) at the image's time; sync_offset_ms the image's stamp
+    minus the scan's.
+    """
+
+    topic: str
+    xyz: npt.NDArray[np.float32]
+    intensity: npt.NDArray[np.float32] | None
+    T_cam_lidar: FloatArray
+    sync_offset_ms: float
+    ring: npt.NDArray[np.float32] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class FrameTask:
+    """Everything a worker needs to fuse one camera image with the LiDARs' scans.
+
+    `scans` are those paired with the image (at least one), in the order of
+    `lidar_topics`, every LiDAR of the pass; with more than one LiDAR the result holds a
+    `LidarContribution` of each of them, paired or not (an empty `lidar_topics` is one
+    LiDAR: no contributions).
     """
 
     camera: str
     frame_index: int
     image: Image
-    xyz: npt.NDArray[np.float32]
-    intensity: npt.NDArray[np.float32] | None
-    T_cam_lidar: FloatArray
+    scans: tuple[LidarScan, ...]
     model: CameraModel
-    sync_offset_ms: float
     options: RenderOptions
-    ring: npt.NDArray[np.float32] | None = None
+    lidar_topics: tuple[str, ...] = ()
+
+    @property
+    def sync_offset_ms(self) -> float:
+        """Return the largest offset in size of the scans (the first of equal sizes)."""
+        return max((s.sync_offset_ms for s in self.scans), key=abs)
+
+
+@dataclass(frozen=True)
+class LidarContribution:
+    """What one LiDAR contributes to a fused frame; the fields of the LidarContribution
+    message (counts 0 when it is not paired, see FusionMetrics.lidars)."""
+
+    lidar_topic: str
+    paired: bool
+    n_total: int
+    n_valid: int
+    coverage_pct: float
+    n_nonfinite: int
+    sync_offset_ms: float
+    intensity_mean: float
+    near_return_fraction: float
+    returns_near_fraction: float
+    returns_mid_fraction: float
+    returns_far_fraction: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -214,6 +256,8 @@ class FrameResult:
     sync_offset_ms: float
     alignment: FloatArray  # (3, 2k+1) edge-alignment scores of rotated extrinsics
     evidence: AlignmentEvidence  # what those scores rest on
+    # One per LiDAR of the pass, with several (see FrameTask); empty with one.
+    contributions: tuple[LidarContribution, ...] = ()
 
 
 def metric_lines(frame_index: int, m: FrameMetrics, sync_offset_ms: float) -> list[str]:
@@ -229,10 +273,12 @@ def metric_lines(frame_index: int, m: FrameMetrics, sync_offset_ms: float) -> li
 
 
 def fuse_frame(task: FrameTask) -> FrameResult:
-    """Decode the image, project the scan, draw the views and measure the frame.
+    """Decode the image, project each scan through its own extrinsic, draw the views of
+    all their points (one depth scale) and measure the frame (over the union of the
+    points, and per LiDAR with several).
 
-    Raises RecordingError when the image does not decode or its size differs from the
-    calibration's.
+    Raises ValueError for a task without scans, RecordingError when the image does not
+    decode or its size differs from the calibration's.
     """
     image = decode_image(task.image)
     height, width = image.shape[:2]
@@ -245,7 +291,10 @@ def fuse_frame(task: FrameTask) -> FrameResult:
     if not (model.width and model.height):
         model = replace(model, width=width, height=height)
     o = task.options
-    proj = project_points(task.xyz, task.T_cam_lidar, model)
+    if not task.scans:
+        raise ValueError(f"camera {task.camera} frame {task.frame_index}: no scan to fuse")
+    projections = [project_points(s.xyz, s.T_cam_lidar, model) for s in task.scans]
+    proj = _union(projections, [len(s.xyz) for s in task.scans])
     colours = depth_colours(
         proj.depth_m,
         near_m=o.near_m,
@@ -254,7 +303,9 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         scale=o.depth_scale,
         norm=o.depth_norm,
     )
-    metrics = frame_metrics(len(task.xyz), proj, n_nonfinite=count_nonfinite(task.xyz))
+    nonfinite = [count_nonfinite(s.xyz) for s in task.scans]
+    n_total = sum(len(s.xyz) for s in task.scans)
+    metrics = frame_metrics(n_total, proj, n_nonfinite=sum(nonfinite))
     stamp = timestamp(task.image.timestamp_ns)
 
     def jpeg(view: npt.NDArray[np.uint8] | None) -> bytes:
@@ -268,7 +319,10 @@ def fuse_frame(task: FrameTask) -> FrameResult:
 
     views = _draw(image, proj, colours, o)
     overlay, depth = jpeg(views.overlay), jpeg(views.depth)
-    alignment, evidence = _alignment(image, task, model, proj)
+    # Scan lines are a sensor's own: the alignment is of the LiDAR with the most points
+    # in the image (the first of equals), whose edges weigh most in the overlay.
+    best = max(range(len(projections)), key=lambda i: len(projections[i].index))
+    alignment, evidence = _alignment(image, task.scans[best], model, projections[best])
     if views.panel is not None:  # labelled once its lower thirds are encoded
         label_panel(views.panel, metric_lines(task.frame_index, metrics, task.sync_offset_ms))
     points = b""
@@ -289,12 +343,79 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         panel=jpeg(views.panel),
         points=points,
         metrics=metrics,
-        lidar=lidar_quality(task.xyz, task.intensity),
+        lidar=_union_quality(task.scans),
         quality=image_quality(image),
         sync_offset_ms=task.sync_offset_ms,
         alignment=alignment,
         evidence=evidence,
+        contributions=_contributions(task, projections, nonfinite),
     )
+
+
+def _union(projections: list[Projection], sizes: list[int]) -> Projection:
+    """Return the projection of the scans' points taken together, in scan order: indices
+    count through the scans (sizes: their point counts)."""
+    if len(projections) == 1:
+        return projections[0]
+    starts = np.cumsum([0, *sizes[:-1]])
+    return Projection(
+        index=np.concatenate([p.index + s for p, s in zip(projections, starts, strict=True)]),
+        uv=np.concatenate([p.uv for p in projections]),
+        depth_m=np.concatenate([p.depth_m for p in projections]),
+        front=np.concatenate([p.front + s for p, s in zip(projections, starts, strict=True)]),
+    )
+
+
+def _union_quality(scans: tuple[LidarScan, ...]) -> LidarQuality:
+    """Return the LiDAR quality of the scans' points taken together, each point's range
+    from its own LiDAR (the intensities of a scan without any count as missing)."""
+    if len(scans) == 1:
+        return lidar_quality(scans[0].xyz, scans[0].intensity)
+    xyz = np.concatenate([s.xyz for s in scans])
+    intensity = None
+    if any(s.intensity is not None for s in scans):
+        intensity = np.concatenate(
+            [
+                np.full(len(s.xyz), np.nan, np.float32) if s.intensity is None else s.intensity
+                for s in scans
+            ]
+        )
+    return lidar_quality(xyz, intensity)
+
+
+def _contributions(
+    task: FrameTask, projections: list[Projection], nonfinite: list[int]
+) -> tuple[LidarContribution, ...]:
+    """Return what each LiDAR of the pass contributes (none with one LiDAR)."""
+    if len(task.lidar_topics) < 2:
+        return ()
+    by_topic = {s.topic: i for i, s in enumerate(task.scans)}
+    out = []
+    for topic in task.lidar_topics:
+        i = by_topic.get(topic)
+        if i is None:
+            out.append(LidarContribution(topic, False, 0, 0, 0.0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            continue
+        scan = task.scans[i]
+        m = frame_metrics(len(scan.xyz), projections[i], n_nonfinite=nonfinite[i])
+        q = lidar_quality(scan.xyz, scan.intensity)
+        out.append(
+            LidarContribution(
+                lidar_topic=topic,
+                paired=True,
+                n_total=m.n_total,
+                n_valid=m.n_valid,
+                coverage_pct=m.coverage_pct,
+                n_nonfinite=m.n_nonfinite,
+                sync_offset_ms=scan.sync_offset_ms,
+                intensity_mean=q.intensity_mean,
+                near_return_fraction=q.near_return_fraction,
+                returns_near_fraction=q.returns_near_fraction,
+                returns_mid_fraction=q.returns_mid_fraction,
+                returns_far_fraction=q.returns_far_fraction,
+            )
+        )
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -347,7 +468,7 @@ def _draw(
 
 
 def _alignment(
-    image: npt.NDArray[np.uint8], task: FrameTask, model: CameraModel, proj: Projection
+    image: npt.NDArray[np.uint8], task: LidarScan, model: CameraModel, proj: Projection
 ) -> tuple[FloatArray, AlignmentEvidence]:
     """Score the recorded extrinsic and small rotations of it (Levinson and Thrun 2013).
 

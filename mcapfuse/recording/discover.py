@@ -1,4 +1,4 @@
-"""Find the LiDAR, the cameras with their calibrations, and the transforms of a recording.
+"""Find the LiDARs, the cameras with their calibrations, and the transforms of a recording.
 
 Discovery reads only the summary (channels, schemas, statistics), so it costs nothing
 on a large file. Each choice is recorded with the reason it was made, for `--list`.
@@ -6,7 +6,7 @@ on a large file. Each choice is recorded with the reason it was made, for `--lis
 
 from __future__ import annotations
 
-from collections.abc import Set
+from collections.abc import Sequence, Set
 from dataclasses import dataclass, field
 
 from mcap.records import Channel, Schema, Statistics
@@ -37,7 +37,6 @@ _IMAGE_LEAVES = {
     "rgb",
     "color",
 }
-_LIDAR_HINTS = ("velo", "lidar", "points", "cloud", "ouster", "hesai", "livox")
 
 
 @dataclass(frozen=True)
@@ -64,13 +63,19 @@ class CameraChannels:
 
 @dataclass(frozen=True)
 class Discovery:
-    """What the fuse pass will read."""
+    """What the fuse pass will read: every LiDAR (point cloud topics, sorted unless
+    chosen) is fused with every camera."""
 
-    lidar_topic: str
+    lidar_topics: tuple[str, ...]
     cameras: list[CameraChannels]
     transform_topics: list[str]
     channels: list[ChannelInfo] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+
+    @property
+    def lidar_label(self) -> str:
+        """Return the LiDAR topics as FusionMetrics.lidar_topic names them: joined by ", "."""
+        return ", ".join(self.lidar_topics)
 
     def describe(self) -> str:
         """Return a human-readable account of the channels and the choices made."""
@@ -79,7 +84,7 @@ class Discovery:
             kind = c.kind or ("-" if c.decodable else "not decoded")
             count = "?" if c.count < 0 else str(c.count)
             lines.append(f"  {c.topic}  {c.schema} ({c.message_encoding})  {count} msgs  [{kind}]")
-        lines.append(f"lidar: {self.lidar_topic}")
+        lines.extend(f"lidar: {topic}" for topic in self.lidar_topics)
         for cam in self.cameras:
             calib = cam.calibration_topic or "matched by frame_id at run time"
             lines.append(f"camera {cam.name}: {cam.image_topic}  calibration: {calib}  ({cam.how})")
@@ -135,13 +140,13 @@ def match_calibration(image_topic: str, calibrations: list[str]) -> tuple[str | 
 def discover(
     summary: Summary,
     *,
-    lidar: str | None = None,
+    lidars: Sequence[str] | None = None,
     cameras: list[str] | None = None,
     calibration: str | None = None,
     path: str = "input",
 ) -> Discovery:
     """Classify the channels of an MCAP file (its `summary`, see `read_summary`) and
-    choose what to fuse.
+    choose what to fuse: the LiDARs `lidars` (default: every point cloud channel).
 
     Raises RecordingError listing the channels found when there is no LiDAR, no camera,
     no calibration, or a chosen topic does not exist or is of the wrong kind.
@@ -187,22 +192,15 @@ def discover(
         return topic
 
     notes: list[str] = []
-    clouds = by_kind.get("pointcloud", [])
-    if lidar is not None:
-        lidar_topic = need(lidar, "pointcloud", "--lidar")
+    clouds = sorted(by_kind.get("pointcloud", []))
+    if lidars:
+        lidar_topics = tuple(dict.fromkeys(need(t, "pointcloud", "--lidar") for t in lidars))
     elif not clouds:
         raise RecordingError(f"{path}: no LiDAR point cloud channel (channels: {listing()})")
-    elif len(clouds) == 1:
-        lidar_topic = clouds[0]
     else:
-        hinted = [t for t in clouds if any(h in t.lower() for h in _LIDAR_HINTS)]
-        if len(hinted) != 1:
-            raise RecordingError(
-                f"{path}: several point cloud channels ({', '.join(clouds)}); "
-                "choose one with --lidar"
-            )
-        lidar_topic = hinted[0]
-        notes.append(f"several point clouds; chose {lidar_topic} by its name")
+        lidar_topics = tuple(clouds)
+        if len(clouds) > 1:
+            notes.append(f"{len(clouds)} LiDARs fused together (choose with --lidar, repeat)")
 
     images = by_kind.get("image", [])
     image_topics = [need(t, "image", "--camera") for t in cameras] if cameras else images
@@ -227,4 +225,4 @@ def discover(
         else:
             calib, how = match_calibration(topic, calibs)
         out.append(CameraChannels(name, topic, calib, how))
-    return Discovery(lidar_topic, out, by_kind.get("transforms", []), infos, notes)
+    return Discovery(lidar_topics, out, by_kind.get("transforms", []), infos, notes)

@@ -38,7 +38,7 @@ from mcapfuse.fusion.alignment import (
     perturbation_scores,
     scan_lines,
 )
-from mcapfuse.fusion.frame import FrameResult, FrameTask, RenderOptions, fuse_frame
+from mcapfuse.fusion.frame import FrameResult, FrameTask, LidarScan, RenderOptions, fuse_frame
 from mcapfuse.geometry import project_points
 from mcapfuse.kitti.calibration import read_raw_calib
 from mcapfuse.types import CameraModel, FloatArray, Image
@@ -514,13 +514,9 @@ def _fused(
         camera="02",
         frame_index=i,
         image=Image(timestamp_ns=0, frame_id="cam", encoding="png", data=png),
-        xyz=xyz,
-        intensity=None,
-        T_cam_lidar=kitti.T_cam_lidar,
+        scans=(LidarScan("velo", xyz, None, kitti.T_cam_lidar, 0.0, ring=ring),),
         model=kitti.camera,
-        sync_offset_ms=0.0,
         options=RenderOptions(),
-        ring=ring,
     )
     edge = edge_map(imdecode(png), scale=EDGE_SCALE)
     return fuse_frame(task), edge

@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from google.protobuf import timestamp_pb2 as google_dot_protobuf_dot_timestamp__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1bmcapfuse/AnomalyScore.proto\x12\x08mcapfuse\x1a\x1fgoogle/protobuf/timestamp.proto\"\xe7\x02\n\x0c\x41nomalyScore\x12-\n\ttimestamp\x18\x01 \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12\x13\n\x0b\x66rame_index\x18\x02 \x01(\r\x12\x14\n\x0c\x63\x61mera_topic\x18\x03 \x01(\t\x12\r\n\x05score\x18\x04 \x01(\x01\x12\x12\n\nis_anomaly\x18\x05 \x01(\x08\x12\x11\n\tthreshold\x18\x06 \x01(\x01\x12\x13\n\x0b\x66\x65\x61ture_set\x18\x07 \x01(\t\x12\r\n\x05model\x18\x08 \x01(\t\x12\x0f\n\x07reasons\x18\t \x03(\t\x12\x11\n\tdeviation\x18\n \x01(\x01\x12\x1b\n\x13\x64\x65viation_threshold\x18\x0b \x01(\x01\x12\x0c\n\x04rule\x18\x0c \x01(\t\x12\x0e\n\x06normal\x18\r \x01(\t\x12\x17\n\x0f\x64rive_deviation\x18\x0e \x01(\x01\x12\x15\n\rdrive_reasons\x18\x0f \x03(\t\x12\x14\n\x0c\x64rive_frames\x18\x10 \x01(\rb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1bmcapfuse/AnomalyScore.proto\x12\x08mcapfuse\x1a\x1fgoogle/protobuf/timestamp.proto\"\xfc\x02\n\x0c\x41nomalyScore\x12-\n\ttimestamp\x18\x01 \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12\x13\n\x0b\x66rame_index\x18\x02 \x01(\r\x12\x14\n\x0c\x63\x61mera_topic\x18\x03 \x01(\t\x12\r\n\x05score\x18\x04 \x01(\x01\x12\x12\n\nis_anomaly\x18\x05 \x01(\x08\x12\x11\n\tthreshold\x18\x06 \x01(\x01\x12\x13\n\x0b\x66\x65\x61ture_set\x18\x07 \x01(\t\x12\r\n\x05model\x18\x08 \x01(\t\x12\x0f\n\x07reasons\x18\t \x03(\t\x12\x11\n\tdeviation\x18\n \x01(\x01\x12\x1b\n\x13\x64\x65viation_threshold\x18\x0b \x01(\x01\x12\x0c\n\x04rule\x18\x0c \x01(\t\x12\x0e\n\x06normal\x18\r \x01(\t\x12\x17\n\x0f\x64rive_deviation\x18\x0e \x01(\x01\x12\x15\n\rdrive_reasons\x18\x0f \x03(\t\x12\x14\n\x0c\x64rive_frames\x18\x10 \x01(\r\x12\x13\n\x0blost_lidars\x18\x11 \x03(\tb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -33,5 +33,5 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'mcapfuse.AnomalyScore_pb2',
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_ANOMALYSCORE']._serialized_start=75
-  _globals['_ANOMALYSCORE']._serialized_end=434
+  _globals['_ANOMALYSCORE']._serialized_end=455
 # @@protoc_insertion_point(module_scope)

@@ -10,7 +10,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class AnomalyScore(_message.Message):
-    __slots__ = ("timestamp", "frame_index", "camera_topic", "score", "is_anomaly", "threshold", "feature_set", "model", "reasons", "deviation", "deviation_threshold", "rule", "normal", "drive_deviation", "drive_reasons", "drive_frames")
+    __slots__ = ("timestamp", "frame_index", "camera_topic", "score", "is_anomaly", "threshold", "feature_set", "model", "reasons", "deviation", "deviation_threshold", "rule", "normal", "drive_deviation", "drive_reasons", "drive_frames", "lost_lidars")
     TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
     FRAME_INDEX_FIELD_NUMBER: _ClassVar[int]
     CAMERA_TOPIC_FIELD_NUMBER: _ClassVar[int]
@@ -27,6 +27,7 @@ class AnomalyScore(_message.Message):
     DRIVE_DEVIATION_FIELD_NUMBER: _ClassVar[int]
     DRIVE_REASONS_FIELD_NUMBER: _ClassVar[int]
     DRIVE_FRAMES_FIELD_NUMBER: _ClassVar[int]
+    LOST_LIDARS_FIELD_NUMBER: _ClassVar[int]
     timestamp: _timestamp_pb2.Timestamp
     frame_index: int
     camera_topic: str
@@ -43,4 +44,5 @@ class AnomalyScore(_message.Message):
     drive_deviation: float
     drive_reasons: _containers.RepeatedScalarFieldContainer[str]
     drive_frames: int
-    def __init__(self, timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_index: _Optional[int] = ..., camera_topic: _Optional[str] = ..., score: _Optional[float] = ..., is_anomaly: _Optional[bool] = ..., threshold: _Optional[float] = ..., feature_set: _Optional[str] = ..., model: _Optional[str] = ..., reasons: _Optional[_Iterable[str]] = ..., deviation: _Optional[float] = ..., deviation_threshold: _Optional[float] = ..., rule: _Optional[str] = ..., normal: _Optional[str] = ..., drive_deviation: _Optional[float] = ..., drive_reasons: _Optional[_Iterable[str]] = ..., drive_frames: _Optional[int] = ...) -> None: ...
+    lost_lidars: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, timestamp: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., frame_index: _Optional[int] = ..., camera_topic: _Optional[str] = ..., score: _Optional[float] = ..., is_anomaly: _Optional[bool] = ..., threshold: _Optional[float] = ..., feature_set: _Optional[str] = ..., model: _Optional[str] = ..., reasons: _Optional[_Iterable[str]] = ..., deviation: _Optional[float] = ..., deviation_threshold: _Optional[float] = ..., rule: _Optional[str] = ..., normal: _Optional[str] = ..., drive_deviation: _Optional[float] = ..., drive_reasons: _Optional[_Iterable[str]] = ..., drive_frames: _Optional[int] = ..., lost_lidars: _Optional[_Iterable[str]] = ...) -> None: ...
