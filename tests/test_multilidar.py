@@ -1,0 +1,161 @@
+"""Several LiDARs: a rig of two LiDARs cut from KITTI drive 0052's scans (each scan split
+by azimuth, each half in its own sensor's frame at its own mount, the extrinsics on
+/tf_static) fused with the colour camera. Every figure is checked against OpenCV's
+projection of each sensor's points and of their union, counted by hand."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import pytest
+from conftest import DRIVE_0052, RAW_DATE, imdecode, require
+from ros2bag import Mount, kitti_camera_pose, write_rig_bag
+from test_convert import run_error
+from test_fuse import decoded
+
+from mcapfuse.cli import main
+from mcapfuse.fuse import FuseOptions, fuse
+
+W, H = 1242, 375
+LEFT, RIGHT = "/lidar_left/points", "/lidar_right/points"
+
+
+def pose(yaw_deg: float, pitch_deg: float, t: tuple[float, float, float]) -> np.ndarray:
+    """Return a 4x4 pose: yaw about z, then pitch about y, at translation t."""
+    R_yaw, _ = cv2.Rodrigues(np.array([0.0, 0.0, np.radians(yaw_deg)]))
+    R_pitch, _ = cv2.Rodrigues(np.array([0.0, np.radians(pitch_deg), 0.0]))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R_yaw @ R_pitch, t
+    return T
+
+
+def mounts(**right: object) -> list[Mount]:
+    """The rig: the left half of each scan (azimuth 0..180 degrees) on a LiDAR yawed 25
+    degrees left, the right half on one yawed 20 degrees right and pitched 3 degrees;
+    `right` changes the right one's Mount fields."""
+    left_mount = Mount(LEFT, "lidar_left", pose(25.0, 0.0, (0.3, 0.6, 0.1)), 0.0, 180.0)
+    fields: dict[str, object] = {
+        "topic": RIGHT,
+        "frame": "lidar_right",
+        "T_velo_sensor": pose(-20.0, 3.0, (0.25, -0.55, -0.08)),
+        "azimuth_from": -180.0,
+        "azimuth_to": 0.0,
+    }
+    fields.update(right)
+    return [left_mount, Mount(**fields)]  # type: ignore[arg-type]
+
+
+def rig_bag(tmp_path: Path, frames: int, rig: list[Mount]) -> Path:
+    T_velo_cam, K = kitti_camera_pose(RAW_DATE)
+    scans = [DRIVE_0052 / f"velodyne_points/data/{i:010d}.bin" for i in range(frames)]
+    images = [DRIVE_0052 / f"image_02/data/{i:010d}.png" for i in range(frames)]
+    return write_rig_bag(tmp_path / "rig", scans, images, T_velo_cam, K, rig)
+
+
+def opencv_valid(xyz: npt.NDArray[np.float32], mount: Mount) -> tuple[np.ndarray, np.ndarray]:
+    """Return the pixels (M, 2) and depths (M,) of a sensor's points that land in the
+    image, by cv2.projectPoints through T_cam_sensor and a count by hand."""
+    T_velo_cam, K = kitti_camera_pose(RAW_DATE)
+    T = np.linalg.inv(T_velo_cam) @ mount.T_velo_sensor
+    rvec, _ = cv2.Rodrigues(T[:3, :3])
+    pts = xyz.astype(np.float64)
+    z = pts @ T[2, :3] + T[2, 3]
+    front = z > 0
+    uv = np.full((len(pts), 2), np.nan)
+    if front.any():
+        uv[front] = cv2.projectPoints(pts[front], rvec, T[:3, 3], K, None)[0].reshape(-1, 2)
+    ok = front & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    return uv[ok], z[ok]
+
+
+def sensor_points(i: int, mount: Mount) -> npt.NDArray[np.float32]:
+    raw = np.fromfile(DRIVE_0052 / f"velodyne_points/data/{i:010d}.bin", np.float32)
+    return mount.points(raw.reshape(-1, 4)[:, :3])
+
+
+def annotation_pixels(annotations: object) -> set[tuple[int, int]]:
+    """Return the pixels (column, row) of every point of an ImageAnnotations message."""
+    return {
+        (int(p.x - 0.5), int(p.y - 0.5))
+        for group in annotations.points  # type: ignore[attr-defined]
+        for p in group.points
+    }
+
+
+FRAMES = 4
+
+
+def test_two_lidars_equal_opencv_projection_of_each_and_their_union(tmp_path: Path) -> None:
+    require(DRIVE_0052)
+    rig = mounts()
+    out = tmp_path / "fused.mcap"
+    fuse(rig_bag(tmp_path, FRAMES, rig), out, FuseOptions(workers=1))
+    metrics = [m for _, _, m in decoded(out, "/fusion/front/metrics")]
+    points = [m for _, _, m in decoded(out, "/fusion/front/points")]
+    overlays = [m for _, _, m in decoded(out, "/fusion/front/overlay")]
+    assert len(metrics) == len(points) == len(overlays) == FRAMES
+    for i, m in enumerate(metrics):
+        assert m.lidar_topic == f"{LEFT}, {RIGHT}"
+        assert [c.lidar_topic for c in m.lidars] == [LEFT, RIGHT]
+        n_total = n_valid = 0
+        depths, pixels = [], []
+        for c, mount in zip(m.lidars, rig, strict=True):
+            xyz = sensor_points(i, mount)
+            uv, z = opencv_valid(xyz, mount)
+            assert c.paired and c.sync_offset_ms == 0.0
+            assert (c.n_total, c.n_valid) == (len(xyz), len(z)), (i, mount.topic)
+            assert c.coverage_pct == pytest.approx(100.0 * len(z) / len(xyz), abs=1e-12)
+            assert len(z) > 1000, "each sensor sees the camera's view"
+            n_total, n_valid = n_total + len(xyz), n_valid + len(z)
+            depths.append(z)
+            pixels.append({(int(u), int(v)) for u, v in np.floor(uv)})
+        d = np.concatenate(depths)
+        assert (m.n_total, m.n_valid) == (n_total, n_valid)
+        # The union's coverage: its valid points over its points, not a sum of the two.
+        assert m.coverage_pct == pytest.approx(100.0 * n_valid / n_total, abs=1e-12)
+        assert m.depth_mean_m == pytest.approx(float(d.mean()), abs=1e-6)
+        assert m.depth_rmse_m == pytest.approx(float(np.sqrt(np.mean((d - d.mean()) ** 2))), 1e-6)
+        assert m.coverage_near_pct == pytest.approx(100.0 * np.sum(d < 20) / n_total, 1e-12)
+        # The points annotation holds exactly the pixels of both sensors' points.
+        drawn = annotation_pixels(points[i])
+        assert drawn == pixels[0] | pixels[1]
+        assert pixels[0] - pixels[1] and pixels[1] - pixels[0]
+        # The overlay is drawn over the pixels of each sensor's points (and not elsewhere).
+        overlay = imdecode(overlays[i].data).astype(np.int16)
+        camera = cv2.imread(str(DRIVE_0052 / f"image_02/data/{i:010d}.png")).astype(np.int16)
+        changed = np.abs(overlay - camera).sum(axis=2) > 60
+        for own in (pixels[0] - pixels[1], pixels[1] - pixels[0]):
+            cols, rows = np.array(sorted(own)).T
+            assert changed[rows, cols].mean() > 0.9
+
+
+def test_the_left_sensor_alone_is_fused_with_lidar(tmp_path: Path) -> None:
+    """--lidar A fuses A alone (no contributions: one LiDAR); --lidar A --lidar B both."""
+    require(DRIVE_0052)
+    rig = mounts()
+    bag = rig_bag(tmp_path, 2, rig)
+    one, both = tmp_path / "one.mcap", tmp_path / "both.mcap"
+    assert main(["fuse", str(bag), "-o", str(one), "--workers", "1", "--lidar", LEFT]) == 0
+    args = ["fuse", str(bag), "-o", str(both), "--workers", "1", "--lidar", LEFT, "--lidar", RIGHT]
+    assert main(args) == 0
+    alone = [m for _, _, m in decoded(one, "/fusion/front/metrics")]
+    pair = [m for _, _, m in decoded(both, "/fusion/front/metrics")]
+    for i, (a, b) in enumerate(zip(alone, pair, strict=True)):
+        _, z = opencv_valid(sensor_points(i, rig[0]), rig[0])
+        assert a.lidar_topic == LEFT and not a.lidars and a.n_valid == len(z)
+        assert [c.lidar_topic for c in b.lidars] == [LEFT, RIGHT]
+        assert b.n_valid == sum(c.n_valid for c in b.lidars) > a.n_valid
+
+
+def test_an_unknown_lidar_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    require(DRIVE_0052)
+    bag = rig_bag(tmp_path, 1, mounts())
+    out = tmp_path / "fused.mcap"
+    line = run_error(
+        capsys, ["fuse", str(bag), "-o", str(out), "--lidar", LEFT, "--lidar", "/lidar_rear/points"]
+    )
+    assert "--lidar /lidar_rear/points: no such topic" in line
+    assert not out.exists()
