@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 from conftest import imread
 from kitti_reference import read_calib
 
@@ -223,16 +224,18 @@ class Mount:
     empty_from: int | None = None
     tf: bool = True
 
-    def share(self, xyz_velo: np.ndarray) -> np.ndarray:
+    def share(self, xyz_velo: np.ndarray) -> npt.NDArray[np.bool_]:
         """Return which points of a Velodyne scan (N, 3) are its own."""
         azimuth = np.degrees(np.arctan2(xyz_velo[:, 1].astype(np.float64), xyz_velo[:, 0]))
-        return (azimuth >= self.azimuth_from) & (azimuth < self.azimuth_to)
+        mine: npt.NDArray[np.bool_] = (azimuth >= self.azimuth_from) & (azimuth < self.azimuth_to)
+        return mine
 
     def points(self, xyz_velo: np.ndarray) -> np.ndarray:
         """Return the (M, 3) float32 points of its share of a Velodyne scan, in its frame."""
         R, t = self.T_velo_sensor[:3, :3], self.T_velo_sensor[:3, 3]
         mine = xyz_velo[self.share(xyz_velo)].astype(np.float64)
-        return ((mine - t) @ R).astype(np.float32)
+        own: npt.NDArray[np.float32] = ((mine - t) @ R).astype(np.float32)
+        return own
 
 
 def write_rig_bag(
@@ -256,7 +259,10 @@ def write_rig_bag(
     T = ts.types
     Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
     PointField, PointCloud2 = T["sensor_msgs/msg/PointField"], T["sensor_msgs/msg/PointCloud2"]
-    CompressedImage, CameraInfo = T["sensor_msgs/msg/CompressedImage"], T["sensor_msgs/msg/CameraInfo"]
+    CompressedImage, CameraInfo = (
+        T["sensor_msgs/msg/CompressedImage"],
+        T["sensor_msgs/msg/CameraInfo"],
+    )
     ROI = T["sensor_msgs/msg/RegionOfInterest"]
     TFMessage, Stamped = T["tf2_msgs/msg/TFMessage"], T["geometry_msgs/msg/TransformStamped"]
     Transform, Vector3 = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/Vector3"]

@@ -6,12 +6,13 @@ projection of each sensor's points and of their union, counted by hand."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 import pytest
-from conftest import DRIVE_0052, RAW_DATE, imdecode, require
+from conftest import DRIVE_0052, RAW_DATE, imdecode, imread, require
 from ros2bag import Mount, kitti_camera_pose, write_rig_bag
 from test_convert import run_error
 from test_fuse import decoded
@@ -76,13 +77,9 @@ def sensor_points(i: int, mount: Mount) -> npt.NDArray[np.float32]:
     return mount.points(raw.reshape(-1, 4)[:, :3])
 
 
-def annotation_pixels(annotations: object) -> set[tuple[int, int]]:
+def annotation_pixels(annotations: Any) -> set[tuple[int, int]]:
     """Return the pixels (column, row) of every point of an ImageAnnotations message."""
-    return {
-        (int(p.x - 0.5), int(p.y - 0.5))
-        for group in annotations.points  # type: ignore[attr-defined]
-        for p in group.points
-    }
+    return {(int(p.x - 0.5), int(p.y - 0.5)) for g in annotations.points for p in g.points}
 
 
 FRAMES = 4
@@ -125,7 +122,7 @@ def test_two_lidars_equal_opencv_projection_of_each_and_their_union(tmp_path: Pa
         assert pixels[0] - pixels[1] and pixels[1] - pixels[0]
         # The overlay is drawn over the pixels of each sensor's points (and not elsewhere).
         overlay = imdecode(overlays[i].data).astype(np.int16)
-        camera = cv2.imread(str(DRIVE_0052 / f"image_02/data/{i:010d}.png")).astype(np.int16)
+        camera = imread(DRIVE_0052 / f"image_02/data/{i:010d}.png").astype(np.int16)
         changed = np.abs(overlay - camera).sum(axis=2) > 60
         for own in (pixels[0] - pixels[1], pixels[1] - pixels[0]):
             cols, rows = np.array(sorted(own)).T
@@ -150,7 +147,9 @@ def test_the_left_sensor_alone_is_fused_with_lidar(tmp_path: Path) -> None:
         assert b.n_valid == sum(c.n_valid for c in b.lidars) > a.n_valid
 
 
-def test_an_unknown_lidar_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_an_unknown_lidar_is_one_error_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     require(DRIVE_0052)
     bag = rig_bag(tmp_path, 1, mounts())
     out = tmp_path / "fused.mcap"
@@ -159,3 +158,70 @@ def test_an_unknown_lidar_is_one_error_line(tmp_path: Path, capsys: pytest.Captu
     )
     assert "--lidar /lidar_rear/points: no such topic" in line
     assert not out.exists()
+
+
+def verdicts(path: Path) -> list[Any]:
+    return [m for _, _, m in decoded(path, "/fusion/front/anomaly")]
+
+
+def test_a_lidar_lost_from_frame_20_is_flagged_and_named_on_every_frame_from_20(
+    tmp_path: Path,
+) -> None:
+    """The right LiDAR publishes nothing from frame 20 of 40: from 20 on its share is
+    recorded as 0 points and every frame is flagged, its reason naming it first; no
+    frame before 20 is flagged."""
+    require(DRIVE_0052)
+    rig = mounts(lost_from=20)
+    out = tmp_path / "fused.mcap"
+    summary = fuse(rig_bag(tmp_path, 40, rig), out, FuseOptions(workers=1))
+    assert summary.cameras["front"].fused == 40
+    assert summary.cameras["front"].lidar_missing == {RIGHT: 20}
+    metrics = [m for _, _, m in decoded(out, "/fusion/front/metrics")]
+    scores = verdicts(out)
+    assert len(metrics) == len(scores) == 40
+    for i, (m, v) in enumerate(zip(metrics, scores, strict=True)):
+        right = m.lidars[1]
+        _, z_left = opencv_valid(sensor_points(i, rig[0]), rig[0])
+        assert m.lidars[0].n_valid == len(z_left)
+        if i < 20:
+            assert right.paired and right.n_valid > 1000
+            assert not v.is_anomaly and list(v.lost_lidars) == [], (i, list(v.reasons))
+        else:
+            assert (right.paired, right.n_total, right.n_valid) == (False, 0, 0)
+            assert m.n_valid == len(z_left)  # the frame is fused with the left one alone
+            assert v.is_anomaly and list(v.lost_lidars) == [RIGHT], i
+            assert v.reasons[0].startswith(f"lidar {RIGHT} n_total=0 (z="), v.reasons[0]
+
+
+def test_empty_scans_are_fused_as_zero_points_and_flag_the_lidar(tmp_path: Path) -> None:
+    require(DRIVE_0052)
+    rig = mounts(empty_from=5)
+    out = tmp_path / "fused.mcap"
+    fuse(rig_bag(tmp_path, 10, rig), out, FuseOptions(workers=1))
+    metrics = [m for _, _, m in decoded(out, "/fusion/front/metrics")]
+    scores = verdicts(out)
+    for i, (m, v) in enumerate(zip(metrics, scores, strict=True)):
+        _, z_left = opencv_valid(sensor_points(i, rig[0]), rig[0])
+        right = m.lidars[1]
+        if i >= 5:
+            assert (right.paired, right.n_total, right.coverage_pct) == (True, 0, 0.0)
+            assert m.n_valid == len(z_left) and v.is_anomaly and list(v.lost_lidars) == [RIGHT]
+        else:
+            assert right.n_total > 0 and not v.is_anomaly, (i, list(v.reasons))
+
+
+def test_a_lidar_without_a_transform_is_left_out_and_reported_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    require(DRIVE_0052)
+    rig = mounts(tf=False)
+    out = tmp_path / "fused.mcap"
+    assert main(["fuse", str(rig_bag(tmp_path, 3, rig)), "-o", str(out), "--workers", "1"]) == 0
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if RIGHT in line]
+    assert len(lines) == 1, err
+    assert "3 of 3 fused frames without LiDAR /lidar_right/points" in lines[0]
+    assert "no transform chain from frame 'lidar_right'" in lines[0]
+    for i, m in enumerate(decoded(out, "/fusion/front/metrics")):
+        _, z_left = opencv_valid(sensor_points(i, rig[0]), rig[0])
+        assert m[2].n_valid == len(z_left) and m[2].lidars[1].paired is False

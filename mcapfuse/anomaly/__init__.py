@@ -22,6 +22,11 @@ not by where its scene puts them; how far the drive as a whole lies from the
 references is reported beside the verdict (`Scores.drive_z`), not part of it. Fitted
 on the recording itself, this is the same rule (the drive's median is its normal's).
 
+With several LiDARs, each LiDAR's own figures are features too (`lidar_features`,
+named "lidars[<topic>].<field>"), and a frame to which a LiDAR contributed no points
+(`lost_lidars`: no scan within max_sync, or an empty one) is anomalous whatever the
+rule says, its reason naming the LiDAR first.
+
 A model file is JSON (format "mcapfuse-anomaly-model", version 4): the feature names,
 the rule and the forest's parameters, the library versions that made it, and per
 camera name the within-drive median and robust scale, the reference frames' median
@@ -35,7 +40,18 @@ strict), so a model file is data only: nothing in it is executed.
 
 from __future__ import annotations
 
-from .features import DELTA_FRAMES, FEATURE_SETS, feature_table
+from .features import (
+    DELTA_FRAMES,
+    FEATURE_SETS,
+    LIDAR_FIELDS,
+    feature_label,
+    feature_table,
+    lidar_feature,
+    lidar_features,
+    lost_lidars,
+    split_lidar_feature,
+    with_lidars,
+)
 from .model import (
     DEFAULT_CONTAMINATION,
     DEFAULT_DEVIATION,
@@ -63,6 +79,7 @@ __all__ = [
     "DEFAULT_DEVIATION",
     "DELTA_FRAMES",
     "FEATURE_SETS",
+    "LIDAR_FIELDS",
     "MAX_SEED",
     "MAX_TREES",
     "MODEL_FORMAT",
@@ -73,10 +90,16 @@ __all__ = [
     "Scores",
     "check_features",
     "check_versions",
+    "feature_label",
     "feature_table",
     "finite",
     "fit_model",
     "import_in_background",
+    "lidar_feature",
+    "lidar_features",
     "load_model",
+    "lost_lidars",
     "save_model",
+    "split_lidar_feature",
+    "with_lidars",
 ]

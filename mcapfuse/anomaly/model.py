@@ -16,6 +16,7 @@ import numpy.typing as npt
 
 from ..errors import ModelError, UsageError
 from ..reference import robust_scale
+from .features import feature_label
 
 __all__ = [
     "DEFAULT_CONTAMINATION",
@@ -70,7 +71,14 @@ class Scores:
     ) -> list[str]:
         """Return the `top` features of row i furthest from normal, as 'name=value (z=+3.1)'."""
         order = np.argsort(-np.abs(self.z[i]), kind="stable")[:top]
-        return [f"{features[j]}={_fmt(values[i, j])} (z={self.z[i, j]:+.1f})" for j in order]
+        return [self.reason(i, j, features, values) for j in order]
+
+    def reason(
+        self, i: int, j: int, features: Sequence[str], values: npt.NDArray[np.float64]
+    ) -> str:
+        """Return feature j of row i as 'name=value (z=+3.1)' ('lidar <topic> name=...'
+        for a LiDAR's own)."""
+        return f"{feature_label(features[j])}={_fmt(values[i, j])} (z={self.z[i, j]:+.1f})"
 
     @property
     def drive_deviation(self) -> float:
@@ -85,7 +93,10 @@ class Scores:
         if self.drive_z is None:
             return []
         order = np.argsort(-np.abs(self.drive_z), kind="stable")[:top]
-        return [f"{features[j]}={_fmt(values[j])} (z={self.drive_z[j]:+.1f})" for j in order]
+        return [
+            f"{feature_label(features[j])}={_fmt(values[j])} (z={self.drive_z[j]:+.1f})"
+            for j in order
+        ]
 
 
 def _fmt(v: float) -> str:

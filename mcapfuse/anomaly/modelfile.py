@@ -17,6 +17,8 @@ import numpy.typing as npt
 from ..atomic import write_atomic
 from ..console import warn
 from ..errors import ModelError
+from ..messages import LidarContribution
+from .features import split_lidar_feature
 from .model import (
     DEFAULT_DEVIATION,
     MAX_SEED,
@@ -296,9 +298,16 @@ def check_versions(stored: object, path: Path, *, strict: bool = False) -> None:
 
 
 def check_features(model: CameraModels, available: Sequence[str], model_path: Path) -> None:
-    """Raise ModelError when the per-frame metrics lack a feature the model needs."""
+    """Raise ModelError when the per-frame metrics lack a feature the model needs (a
+    per-LiDAR feature needs its field among LidarContribution's; its LiDAR may be
+    missing from a recording, whose frames then have 0 for it)."""
     base = {f[2:] if f.startswith("d_") else f for f in model.features}
-    missing = sorted(base - set(available))
+    contribution = set(LidarContribution.DESCRIPTOR.fields_by_name)
+    per_lidar = {f for f in base if split_lidar_feature(f) is not None}
+    missing = sorted(base - per_lidar - set(available))
+    missing += sorted(
+        f for f in per_lidar if (split := split_lidar_feature(f)) and split[1] not in contribution
+    )
     if missing:
         raise ModelError(
             f"{model_path}: the model needs features {', '.join(missing)}, which the fused "

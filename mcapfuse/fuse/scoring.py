@@ -24,7 +24,10 @@ from ..anomaly import (
     check_features,
     feature_table,
     fit_model,
+    lidar_feature,
     load_model,
+    lost_lidars,
+    with_lidars,
 )
 from ..console import warn
 from ..errors import UsageError
@@ -90,8 +93,11 @@ def score_anomalies(
                 f"(at least {MIN_FRAMES_TO_FIT}); no anomaly scores (see --model)"
             )
             continue
-        features = model.features if model is not None else FEATURE_SETS[o.features]
-        table = feature_table([f.row for f in frames], features)
+        rows = [f.row for f in frames]
+        features = (
+            model.features if model is not None else with_lidars(FEATURE_SETS[o.features], rows)
+        )
+        table = feature_table(rows, features)
         if model is None:
             fitted = fit_model(
                 table,
@@ -119,8 +125,9 @@ def score_anomalies(
         for i, f in enumerate(frames):
             stamp = timestamp(f.row["timestamp_ns"])
             frame_index = f.row["frame_index"]
-            anomalous = bool(scores.is_anomaly[i])
-            reasons = scores.reasons(i, features, table) if anomalous else []
+            lost = lost_lidars(f.row)
+            anomalous = bool(scores.is_anomaly[i]) or bool(lost)
+            reasons = _reasons(scores, i, features, table, lost) if anomalous else []
             verdict = AnomalyScore(
                 timestamp=stamp,
                 frame_index=frame_index,
@@ -138,13 +145,14 @@ def score_anomalies(
                 drive_deviation=scores.drive_deviation,
                 drive_reasons=drive_reasons,
                 drive_frames=scores.drive_frames,
+                lost_lidars=lost,
             )
             writer.write(topic, verdict, f.key[0])
             scored.setdefault(camera, []).append(message_fields(verdict))
             if anomalous:
                 summary[camera].anomalies += 1
                 text = (
-                    f"{camera} frame {frame_index}: anomalous, {_why(scores, i, features)}; "
+                    f"{camera} frame {frame_index}: anomalous, {_why(scores, i, features, lost)}; "
                     f"furthest from normal: {', '.join(reasons)}"
                 )
                 writer.write(
@@ -160,8 +168,34 @@ def score_anomalies(
     return scored
 
 
-def _why(scores: Scores, i: int, features: tuple[str, ...]) -> str:
+def _reasons(
+    scores: Scores,
+    i: int,
+    features: tuple[str, ...],
+    table: Any,
+    lost: list[str],
+    top: int = 3,
+) -> list[str]:
+    """Return the reasons of anomalous frame i: each LiDAR lost from it first (its point
+    count, as a feature where the model has it), then the features furthest from normal
+    (`top` in all, at least one per lost LiDAR)."""
+    out = []
+    for topic in lost:
+        name = lidar_feature(topic, "n_total")
+        if name in features:
+            out.append(scores.reason(i, features.index(name), features, table))
+        else:
+            out.append(f"lidar {topic} n_total=0 (no points)")
+    for reason in scores.reasons(i, features, table, top=top):
+        if len(out) < top and reason not in out:
+            out.append(reason)
+    return out
+
+
+def _why(scores: Scores, i: int, features: tuple[str, ...], lost: list[str]) -> str:
     """Return why frame i is anomalous under its rule, for its Log message."""
+    if lost:
+        return f"no points from {', '.join(f'lidar {t}' for t in lost)}"
     if scores.rule == "deviation":
         worst = features[int(np.argmax(np.abs(scores.z[i])))]
         return (

@@ -199,8 +199,6 @@ def discover(
         raise RecordingError(f"{path}: no LiDAR point cloud channel (channels: {listing()})")
     else:
         lidar_topics = tuple(clouds)
-        if len(clouds) > 1:
-            notes.append(f"{len(clouds)} LiDARs fused together (choose with --lidar, repeat)")
 
     images = by_kind.get("image", [])
     image_topics = [need(t, "image", "--camera") for t in cameras] if cameras else images
