@@ -80,7 +80,7 @@ class _Recording:
     """What the summary says: each topic's schema name, and the fuse pass's choices."""
 
     schemas: dict[str, str]
-    lidar_topic: str | None
+    lidar_topics: list[str]  # those fused, when in the file
     camera_images: dict[str, str]  # camera name C -> its image topic, when in the file
     cameras: list[str]  # fused cameras, in the order of their first channel
     # Each calibration topic's distortion model when the viewer cannot project with it
@@ -133,11 +133,12 @@ def _read(path: Path) -> _Recording:
         found = recorded.get(cam) or next((t for t in images if camera_name(t) == cam), None)
         if found is not None and found in schemas:
             camera_images[cam] = found
-    lidar = fuse_run.get("lidar_topic")
-    if lidar not in schemas:
+    # The run names the LiDARs fused as FusionMetrics.lidar_topic does: joined by ", ".
+    lidars = [t for t in fuse_run.get("lidar_topic", "").split(", ") if t in schemas]
+    if not lidars:
         clouds = [t for t, s in schemas.items() if kind_of(s) == "pointcloud"]
-        lidar = clouds[0] if len(clouds) == 1 else None
-    return _Recording(schemas, lidar, camera_images, cameras, unprojectable)
+        lidars = clouds[:1] if len(clouds) == 1 else []
+    return _Recording(schemas, lidars, camera_images, cameras, unprojectable)
 
 
 def _unprojectable(f: BinaryIO, topics: list[str]) -> dict[str, str]:
@@ -265,6 +266,30 @@ def _plot_config(spec: PlotSpec, rec: _Recording) -> dict[str, Any] | None:
     return _titled(config, spec.title)
 
 
+def _lidar_plot_config(rec: _Recording) -> dict[str, Any] | None:
+    """Return a Plot panel of each LiDAR's coverage on every camera (FusionMetrics.lidars,
+    picked by topic with a message-path filter), or None without metrics."""
+    paths: list[dict[str, Any]] = []
+    for cam in rec.cameras:
+        topic = output_topics(cam)["metrics"]
+        if rec.has(topic):
+            paths.extend(
+                {
+                    "value": f'{topic}.lidars[:]{{lidar_topic=="{lidar}"}}.coverage_pct',
+                    "enabled": True,
+                    "timestampMethod": "receiveTime",
+                    "label": f"{cam} {lidar}",
+                }
+                for lidar in rec.lidar_topics
+            )
+    if not paths:
+        return None
+    config = _plot_config(PLOTS[0], rec)
+    assert config is not None  # the same metrics channels
+    config["paths"] = paths
+    return _titled(config, "coverage per LiDAR (%)")
+
+
 def build_layout(path: Path) -> dict[str, Any]:
     """Return a Foxglove layout (Studio / Lichtblick import format) for a fused recording.
 
@@ -274,8 +299,9 @@ def build_layout(path: Path) -> dict[str, Any]:
     with, such as a fisheye, our points alone and no calibration, or the bare image with a
     title saying so), `/fusion/C/depth` and
     `/fusion/C/overlay` (the three-panel view, as three panels); a Raw Messages panel on
-    `/fusion/C/metrics`. Once: a 3D panel (point cloud, transforms, camera frustums), one
-    Plot panel per entry of PLOTS, a Log panel on `/fusion/events`. Raises RecordingError
+    `/fusion/C/metrics`. Once: a 3D panel (point clouds, transforms, camera frustums), one
+    Plot panel per entry of PLOTS (with several LiDARs, one more of each one's coverage
+    under the coverage's), a Log panel on `/fusion/events`. Raises RecordingError
     when the file is not a readable indexed MCAP file or holds no fused channels.
     """
     rec = _read(Path(path))
@@ -287,7 +313,7 @@ def build_layout(path: Path) -> dict[str, Any]:
         return pid
 
     transforms = rec.of_kind("transforms")
-    lidar_scene = {rec.lidar_topic: _point_cloud_settings()} if rec.lidar_topic else {}
+    lidar_scene = {topic: _point_cloud_settings() for topic in rec.lidar_topics}
     calibrations = rec.of_kind("calibration")
     camera_columns: list[Node] = []
     raw_panels: list[Node] = []
@@ -369,10 +395,13 @@ def build_layout(path: Path) -> dict[str, Any]:
 
     plots: list[Node] = []
     for spec in PLOTS:
-        plot_config = _plot_config(spec, rec)
-        if plot_config is not None:
-            key = ",".join(p["value"] for p in plot_config["paths"])
-            plots.append(add("Plot", "metrics", key, plot_config))
+        plot_configs = [("metrics", _plot_config(spec, rec))]
+        if spec.field == "coverage_pct" and len(rec.lidar_topics) > 1:
+            plot_configs.append(("lidars", _lidar_plot_config(rec)))  # under the union's
+        for role, plot_config in plot_configs:
+            if plot_config is not None:
+                key = ",".join(p["value"] for p in plot_config["paths"])
+                plots.append(add("Plot", role, key, plot_config))
     log = None
     if rec.has(EVENTS_TOPIC):
         log = add(

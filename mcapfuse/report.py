@@ -29,6 +29,7 @@ __all__ = [
     "CameraSummary",
     "CoverageTable",
     "FusedRecording",
+    "LidarTable",
     "Report",
     "ReportOptions",
     "Summary",
@@ -66,6 +67,20 @@ class CoverageTable(TypedDict):
     low_coverage_threshold_pct: float
     low_coverage_frames: int
     low_coverage_frame_indices: list[int]
+
+
+class LidarTable(TypedDict):
+    """One LiDAR's share of a camera's frames fused from several: its points, those in
+    the image, its coverage (percent of its own points), and the frames it gave none."""
+
+    lidar_topic: str
+    mean_lidar_points: float
+    mean_projected_points: float
+    coverage_mean_pct: float
+    coverage_min_pct: float
+    coverage_max_pct: float
+    frames_without_points: int
+    frame_indices_without_points: list[int]
 
 
 class DriveFields(TypedDict, total=False):
@@ -107,10 +122,12 @@ class _CameraTables(TypedDict):
 class CameraSummary(_CameraTables, total=False):
     """Both tables of one camera; `anomaly` is None when its frames were not scored.
 
-    The fleet report adds the indices of the frames whose calibration was suspect.
+    The fleet report adds the indices of the frames whose calibration was suspect. With
+    several LiDARs, `lidars` holds one table per LiDAR (absent with one).
     """
 
     calibration_suspect_frames: list[int]
+    lidars: list[LidarTable]
 
 
 # {camera: its tables}, as `mcapfuse report` prints them and --json writes them.
@@ -174,13 +191,44 @@ def _drive_fields(row: dict[str, Any]) -> DriveFields:
     }
 
 
+def _lidar_tables(rows: Sequence[dict[str, Any]]) -> list[LidarTable]:
+    """Return the table of each LiDAR the rows' contributions name (none with one LiDAR)."""
+    by_topic: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+    for r in rows:
+        for c in r.get("lidars") or ():
+            by_topic.setdefault(c["lidar_topic"], []).append((int(r["frame_index"]), c))
+    tables: list[LidarTable] = []
+    for topic, frames in by_topic.items():
+        cov = np.array([c["coverage_pct"] for _, c in frames], dtype=np.float64)
+        empty = [i for i, c in frames if int(c["n_total"]) == 0]
+        tables.append(
+            {
+                "lidar_topic": topic,
+                "mean_lidar_points": float(np.mean([c["n_total"] for _, c in frames])),
+                "mean_projected_points": float(np.mean([c["n_valid"] for _, c in frames])),
+                "coverage_mean_pct": float(cov.mean()),
+                "coverage_min_pct": float(cov.min()),
+                "coverage_max_pct": float(cov.max()),
+                "frames_without_points": len(empty),
+                "frame_indices_without_points": empty,
+            }
+        )
+    return tables
+
+
 def summarise(cameras: Sequence[CameraFrames]) -> Summary:
-    """Return {camera: {"coverage": Table 2, "anomaly": Table 3 or None}}."""
-    return {
-        c.camera: {"coverage": _table2(c.metrics), "anomaly": _table3(c.anomaly)}
-        for c in cameras
-        if c.metrics
-    }
+    """Return {camera: {"coverage": Table 2, "anomaly": Table 3 or None}} (and, with
+    several LiDARs, "lidars": a table per LiDAR)."""
+    out: Summary = {}
+    for c in cameras:
+        if not c.metrics:
+            continue
+        tables: CameraSummary = {"coverage": _table2(c.metrics), "anomaly": _table3(c.anomaly)}
+        lidars = _lidar_tables(c.metrics)
+        if lidars:
+            tables["lidars"] = lidars
+        out[c.camera] = tables
+    return out
 
 
 def message_fields(msg: Any) -> dict[str, Any]:
@@ -330,6 +378,8 @@ def format_tables(summary: Summary) -> str:
                 ]
             )
         )
+        if "lidars" in s:
+            blocks.append(_format_lidars(camera, s["lidars"]))
         a = s["anomaly"]
         if a is not None:
             blocks.append(
@@ -352,6 +402,32 @@ def format_tables(summary: Summary) -> str:
     return "\n\n".join(blocks)
 
 
+def _format_lidars(camera: str, tables: Sequence[LidarTable]) -> str:
+    """Return the terminal block of the per-LiDAR tables of a camera."""
+    lines = [f"{camera}: coverage per LiDAR"]
+    for t in tables:
+        lines.append(
+            f"  {t['lidar_topic']}\n"
+            + _rows(
+                [
+                    ("mean LiDAR points", f"{t['mean_lidar_points']:,.0f}"),
+                    ("mean projected points", f"{t['mean_projected_points']:,.0f}"),
+                    ("coverage mean", f"{t['coverage_mean_pct']:.2f} %"),
+                    (
+                        "coverage min / max",
+                        f"{t['coverage_min_pct']:.2f} / {t['coverage_max_pct']:.2f} %",
+                    ),
+                    (
+                        "frames without points",
+                        f"{t['frames_without_points']}: "
+                        f"{_indices(t['frame_indices_without_points'])}",
+                    ),
+                ]
+            )
+        )
+    return "\n".join(lines)
+
+
 def _drive_rows(table3: AnomalyTable) -> list[tuple[str, str]]:
     """Return the terminal row of the drive's offset from the model's references."""
     if "normal" not in table3:
@@ -366,11 +442,16 @@ def _drive_rows(table3: AnomalyTable) -> list[tuple[str, str]]:
 
 
 def write_csv(cameras: Sequence[CameraFrames]) -> str:
-    """Return one CSV row per frame and camera: every metric, then the anomaly verdict."""
+    """Return one CSV row per frame and camera: every metric, then the anomaly verdict.
+
+    With several LiDARs each LiDAR's figures are columns "lidars[<topic>].<field>" (a
+    LiDAR missing from a frame: empty cells); there is no "lidars" column.
+    """
     metric_keys: list[str] = []
+    rows = {id(r): _flat(r) for c in cameras for r in c.metrics}
     for c in cameras:
         for r in c.metrics:
-            metric_keys.extend(k for k in r if k not in metric_keys)
+            metric_keys.extend(k for k in rows[id(r)] if k not in metric_keys)
     extra = ["score", "is_anomaly", "threshold", "feature_set"]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -379,10 +460,21 @@ def write_csv(cameras: Sequence[CameraFrames]) -> str:
         verdicts = {r["frame_index"]: r for r in c.anomaly}
         for r in c.metrics:
             v = verdicts.get(r["frame_index"], {})
+            flat = rows[id(r)]
             w.writerow(
-                [c.camera, *(r.get(k, "") for k in metric_keys), *(v.get(k, "") for k in extra)]
+                [c.camera, *(flat.get(k, "") for k in metric_keys), *(v.get(k, "") for k in extra)]
             )
     return buf.getvalue()
+
+
+def _flat(row: dict[str, Any]) -> dict[str, Any]:
+    """Return a metrics row with its LiDAR contributions as "lidars[<topic>].<field>"."""
+    out = {k: v for k, v in row.items() if k != "lidars"}
+    for c in row.get("lidars") or ():
+        for k, v in c.items():
+            if k != "lidar_topic":
+                out[f"lidars[{c['lidar_topic']}].{k}"] = v
+    return out
 
 
 def write_plot(cameras: Sequence[CameraFrames], summary: Summary, path: Path) -> None:

@@ -225,3 +225,38 @@ def test_a_lidar_without_a_transform_is_left_out_and_reported_once(
     for i, m in enumerate(decoded(out, "/fusion/front/metrics")):
         _, z_left = opencv_valid(sensor_points(i, rig[0]), rig[0])
         assert m[2].n_valid == len(z_left) and m[2].lidars[1].paired is False
+
+
+def test_degrade_dropout_names_one_lidar_and_fuse_flags_it(tmp_path: Path) -> None:
+    """dropout,sensor=/lidar_right/points drops that LiDAR's scans alone (frames 3-4 of
+    10); fuse then records it as lost on those frames, and only there."""
+    require(DRIVE_0052)
+    bag = rig_bag(tmp_path, 10, mounts())
+    out, fused = tmp_path / "degraded.mcap", tmp_path / "fused.mcap"
+    condition = f"dropout,sensor={RIGHT},probability=1"
+    assert (
+        main(["degrade", str(bag), "-o", str(out), "--condition", condition, "--frames", "3:5"])
+        == 0
+    )
+    with out.open("rb") as f:
+        from mcap.reader import make_reader
+
+        counts: dict[str, int] = {}
+        for _, channel, _ in make_reader(f).iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert (counts[LEFT], counts[RIGHT]) == (10, 8)
+    fuse(out, fused, FuseOptions(workers=1))
+    scores = verdicts(fused)
+    lost = [v.frame_index for v in scores if list(v.lost_lidars) == [RIGHT]]
+    assert lost == [3, 4]
+    assert [v.frame_index for v in scores if v.is_anomaly] == [3, 4]
+
+
+def test_degrade_refuses_two_named_lidars(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    require(DRIVE_0052)
+    bag = rig_bag(tmp_path, 1, mounts())
+    argv = ["degrade", str(bag), "-o", str(tmp_path / "d.mcap"), "--lidar", LEFT]
+    line = run_error(capsys, [*argv, "--condition", f"dropout,sensor={RIGHT}"])
+    assert "several LiDARs (/lidar_left/points, /lidar_right/points)" in line

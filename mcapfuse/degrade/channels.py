@@ -132,6 +132,18 @@ class Channels:
     calibration_topics: set[str] = field(default_factory=set)
 
 
+def _named_lidar(options: DegradeOptions, specs: Sequence[ConditionSpec]) -> str | None:
+    """Return the LiDAR --lidar or a condition (dropout's sensor=TOPIC) names, or None;
+    raise UsageError when they name different ones."""
+    named = {options.lidar} if options.lidar is not None else set()
+    named |= {t for s in specs if (t := s.condition.lidar_topic(s.option_map)) is not None}
+    if len(named) > 1:
+        raise UsageError(
+            f"the options name several LiDARs ({', '.join(sorted(named))}); degrade degrades one"
+        )
+    return next(iter(named), None)
+
+
 def select(
     summary: Summary, path: Path, options: DegradeOptions, specs: Sequence[ConditionSpec]
 ) -> Channels:
@@ -157,13 +169,15 @@ def select(
     channels = "; ".join(listing) or "no channels"
 
     clouds, images = kinds.get("pointcloud", []), kinds.get("image", [])
-    if options.lidar is not None:
-        if options.lidar not in clouds:
+    chosen = _named_lidar(options, specs)
+    if chosen is not None:
+        option = "--lidar" if chosen == options.lidar else "sensor="
+        if chosen not in clouds:
             raise RecordingError(
-                f"{path}: --lidar {options.lidar} is not a point cloud channel we decode "
+                f"{path}: {option} {chosen} is not a point cloud channel we decode "
                 f"(channels: {channels})"
             )
-        lidar: str | None = options.lidar
+        lidar: str | None = chosen
     elif len(clouds) > 1:
         raise UsageError(
             f"{path}: several point cloud channels ({', '.join(clouds)}); choose one with --lidar"

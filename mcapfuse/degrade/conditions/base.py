@@ -116,8 +116,9 @@ def _generator(*parts: int | str) -> np.random.Generator:
 class Parameter:
     """A parameter a user may set with KEY=VALUE.
 
-    `default` None means the severity maps to it; `choices` makes it a word, else a
-    number within [`minimum`, `maximum`].
+    `default` None means the severity maps to it; `choices` makes it a word (or, with
+    `topics`, a topic: a name starting with "/"), else a number within [`minimum`,
+    `maximum`].
     """
 
     doc: str
@@ -125,14 +126,16 @@ class Parameter:
     choices: tuple[str, ...] = ()
     minimum: float = -math.inf
     maximum: float = math.inf
+    topics: bool = False
 
     def parse(self, condition: str, key: str, text: str) -> float | str:
         """Return the value of `text`; raise UsageError naming the condition and key."""
         if self.choices:
-            if text not in self.choices:
+            if not (text in self.choices or (self.topics and text.startswith("/"))):
+                topic = " or a topic (/...)" if self.topics else ""
                 raise UsageError(
                     f"condition {condition}: {key}={text!r}; expected one of "
-                    f"{', '.join(self.choices)}"
+                    f"{', '.join(self.choices)}{topic}"
                 )
             return text
         try:
@@ -191,6 +194,10 @@ class Condition(ABC, Generic[P]):
     def requires(self, options: Mapping[str, float | str]) -> tuple[bool, bool]:
         """Return (needs a camera, needs a LiDAR) for these explicit options."""
         return self.needs_camera, self.needs_lidar
+
+    def lidar_topic(self, options: Mapping[str, float | str]) -> str | None:
+        """Return the LiDAR topic these explicit options name (None: any, the pass's)."""
+        return None
 
     def option(self, options: Mapping[str, float | str], key: str, derived: float) -> float:
         """Return the numeric option `key`, or `derived` (from the severity) when not given."""

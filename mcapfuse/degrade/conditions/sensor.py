@@ -35,27 +35,37 @@ class _Dropout(Condition[DropoutParams]):
     independently, with probability `probability`; calibrations and transforms stay.
 
     Severity s -> parameters. probability = s. Parameters: probability, sensor (lidar,
-    camera or both; default both). The label records what was lost: dropped_lidar and
-    dropped_images, the counts in that frame.
+    camera or both; default both; or one LiDAR's topic, e.g. sensor=/lidar_right/points,
+    which is then the LiDAR degraded in a recording of several). The label records what
+    was lost: dropped_lidar and dropped_images, the counts in that frame.
     """
 
     name = "dropout"
     parameters: Mapping[str, Parameter] = MappingProxyType(
         {
             "probability": Parameter("probability a message is lost", minimum=0, maximum=1),
-            "sensor": Parameter("which messages", "both", choices=("lidar", "camera", "both")),
+            "sensor": Parameter(
+                "which messages (or one LiDAR's topic)",
+                "both",
+                choices=("lidar", "camera", "both"),
+                topics=True,
+            ),
         }
     )
 
     def requires(self, options: Mapping[str, float | str]) -> tuple[bool, bool]:
         sensor = self.choice(options, "sensor")
-        return sensor == "camera", sensor == "lidar"
+        return sensor == "camera", sensor == "lidar" or self.lidar_topic(options) is not None
+
+    def lidar_topic(self, options: Mapping[str, float | str]) -> str | None:
+        sensor = self.choice(options, "sensor")
+        return sensor if sensor.startswith("/") else None
 
     def physical(self, severity: float, options: Mapping[str, float | str]) -> DropoutParams:
         sensor = self.choice(options, "sensor")
         return DropoutParams(
             probability=self.option(options, "probability", severity),
-            lidar=sensor in ("lidar", "both"),
+            lidar=sensor in ("lidar", "both") or self.lidar_topic(options) is not None,
             camera=sensor in ("camera", "both"),
         )
 
