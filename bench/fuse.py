@@ -11,6 +11,12 @@ slow spell of the shared machine hits them alike), in this invocation:
   too with `--views` naming it), with the input copied as fuse copies it (its chunks as
   they are): everything fuse must do except the fusion itself.
 
+With `--runs` naming `lidars`: the cost of a LiDAR, `fuse --workers 1` on the same
+recording with each scan split by azimuth into two LiDARs (left and right halves, on two
+topics, each in its own frame: an identity mount under the Velodyne's on a second
+transforms topic), so both passes project the same points: the time per frame of two
+LiDARs over one's is what a second LiDAR costs beyond its points.
+
 Then the peak RSS of `mcapfuse fuse --workers 1` in a subprocess on recordings of
 --memory-frames (default 100 and 1000) frames: flat means it does not grow with length
 (beyond the few numbers a frame the anomaly model and the file's index must keep).
@@ -19,7 +25,7 @@ runs in one process (the floor, one worker: every thread of this process) is les
 by other load than their wall time.
 
     python bench/fuse.py [--frames 400] [--repeat 2] [--memory-frames 100 1000] [--tmp /dev/shm]
-        [--views overlay,depth,points] [--runs floor,one,many]
+        [--views overlay,depth,points] [--runs floor,one,many,lidars]
 
 `--frames 4541 --runs many --memory-frames` times sequence 00's length on every core.
 """
@@ -77,6 +83,71 @@ def codec_floor(recording: Path, out: Path, views: tuple[str, ...], quality: int
                 w.write(f"/floor/{name}", CompressedImage(format="jpeg", data=data), m.log_time)
 
 
+def split_lidars(recording: Path, out: Path) -> None:
+    """Write `recording` with each foxglove.PointCloud split into two LiDARs: the points
+    of azimuth in [0, 180) degrees on `<topic>_left` in frame `<frame>_left`, the others
+    on `<topic>_right`, each frame an identity under the scan's own on /tf_lidars."""
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+    from mcap.writer import Writer
+
+    with recording.open("rb") as f, out.open("wb") as o:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        w = Writer(o)
+        w.start()
+        schema_ids = {
+            sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()
+        }
+        channels: dict[str, int] = {}
+
+        def channel(topic: str, schema_id: int) -> int:
+            if topic not in channels:
+                channels[topic] = w.register_channel(topic, "protobuf", schema_ids[schema_id])
+            return channels[topic]
+
+        frames: set[str] = set()
+        first_ns = None
+        for schema, ch, m in reader.iter_messages(log_time_order=True):
+            first_ns = m.log_time if first_ns is None else first_ns
+            if schema is None or schema.name != "foxglove.PointCloud":
+                w.add_message(channel(ch.topic, ch.schema_id), m.log_time, m.data, m.publish_time)
+                continue
+            cloud = PointCloud.FromString(m.data)
+            offsets = {f.name: f.offset for f in cloud.fields}
+            rows = np.frombuffer(cloud.data, np.uint8).reshape(-1, cloud.point_stride)
+            y = rows[:, offsets["y"] : offsets["y"] + 4].copy().view(np.float32)[:, 0]
+            frames.add(cloud.frame_id)
+            for side, mine in (("left", y >= 0), ("right", y < 0)):
+                half = PointCloud()
+                half.CopyFrom(cloud)
+                half.frame_id = f"{cloud.frame_id}_{side}"
+                half.data = rows[mine].tobytes()
+                topic = channel(f"{ch.topic}_{side}", ch.schema_id)
+                w.add_message(topic, m.log_time, half.SerializeToString(), m.publish_time)
+        # The recording's own FrameTransforms schema (/tf's): a FileDescriptorSet.
+        tf_schema = next(
+            schema_ids[sid]
+            for sid, schema in summary.schemas.items()
+            if schema.name == "foxglove.FrameTransforms"
+        )
+        tf = FrameTransforms(
+            transforms=[
+                FrameTransform(parent_frame_id=frame, child_frame_id=f"{frame}_{side}")
+                for frame in sorted(frames)
+                for side in ("left", "right")
+            ]
+        )
+        for t in tf.transforms:
+            t.rotation.w = 1.0
+            t.timestamp.FromNanoseconds(0)
+        tf_channel = w.register_channel("/tf_lidars", "protobuf", tf_schema)
+        w.add_message(tf_channel, first_ns or 0, tf.SerializeToString(), first_ns or 0)
+        w.finish()
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=400)
@@ -88,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         "--runs",
         type=lambda text: text.split(","),
         default=["floor", "one", "many"],
-        help="which of floor, one, many to time",
+        help="which of floor, one, many, lidars to time",
     )
     args = p.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="mcapfuse-bench-", dir=args.tmp))
@@ -103,12 +174,16 @@ def main(argv: list[str] | None = None) -> int:
             out.unlink(missing_ok=True)
 
         render = RenderOptions(views=args.views)
+        split = tmp / "two_lidars.mcap"
+        if "lidars" in args.runs:
+            split_lidars(recording, split)
         every = {
             "floor": lambda: codec_floor(recording, out, args.views, render.jpeg_quality),
             "one": lambda: fuse(recording, out, FuseOptions(workers=1, force=True, render=render)),
             "many": lambda: fuse(
                 recording, out, FuseOptions(workers=cores, force=True, render=render)
             ),
+            "lidars": lambda: fuse(split, out, FuseOptions(workers=1, force=True, render=render)),
         }
         runs = {name: every[name] for name in args.runs}
         # Round by round, so a slow spell of the machine hits every run alike.
@@ -130,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
             "floor": "codec floor (1 process)",
             "one": "fuse --workers 1",
             "many": f"fuse --workers {cores} (all cores)",
+            "lidars": "fuse --workers 1, the scans split into 2 LiDARs",
         }
         for name, sec in best.items():
             ratio = f"{sec / best['floor']:.2f}x" if "floor" in best else "-"
@@ -141,6 +217,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"| {labels[name]} | {sec:.2f} | {n / sec:.1f} | {ratio} | {cpu_ms} | {cpu_ratio} |"
             )
         print()
+        if "lidars" in best and "one" in best:
+            per_frame = {k: 1e3 * best[k] / n for k in ("one", "lidars")}
+            print(
+                f"one LiDAR {per_frame['one']:.1f} ms a frame, two LiDARs (the same points) "
+                f"{per_frame['lidars']:.1f} ms: ratio {best['lidars'] / best['one']:.3f}, "
+                f"{per_frame['lidars'] - per_frame['one']:+.1f} ms a frame for the second\n"
+            )
         if args.memory_frames:
             print("| recording | peak RSS, fuse --workers 1 |")
             print("|---|---:|")
