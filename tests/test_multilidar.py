@@ -260,3 +260,33 @@ def test_degrade_refuses_two_named_lidars(
     argv = ["degrade", str(bag), "-o", str(tmp_path / "d.mcap"), "--lidar", LEFT]
     line = run_error(capsys, [*argv, "--condition", f"dropout,sensor={RIGHT}"])
     assert "several LiDARs (/lidar_left/points, /lidar_right/points)" in line
+
+
+def test_layout_and_report_show_each_lidar(tmp_path: Path) -> None:
+    """The layout's 3D panel shows both clouds and a Plot panel each LiDAR's coverage;
+    the report has a table per LiDAR whose figures are the frames' contributions."""
+    require(DRIVE_0052)
+    from mcapfuse.layout import build_layout
+    from mcapfuse.report import read_fused, summarise, write_csv
+
+    rig = mounts(lost_from=2)
+    out = tmp_path / "fused.mcap"
+    fuse(rig_bag(tmp_path, 4, rig), out, FuseOptions(workers=1))
+    layout = build_layout(out)
+    panels = layout["configById"]
+    (three_d,) = [c for pid, c in panels.items() if pid.startswith("3D!")]
+    assert {LEFT, RIGHT} <= set(three_d["topics"])
+    (per_lidar,) = [
+        c for c in panels.values() if c.get("foxglovePanelTitle") == "coverage per LiDAR (%)"
+    ]
+    assert [p["value"] for p in per_lidar["paths"]] == [
+        f'/fusion/front/metrics.lidars[:]{{lidar_topic=="{t}"}}.coverage_pct' for t in (LEFT, RIGHT)
+    ]
+    cameras = read_fused(out).cameras
+    (tables,) = summarise(cameras).values()
+    left, right = tables["lidars"]
+    expected = [len(opencv_valid(sensor_points(i, rig[0]), rig[0])[1]) for i in range(4)]
+    assert left["lidar_topic"] == LEFT and left["mean_projected_points"] == np.mean(expected)
+    assert (right["frames_without_points"], right["frame_indices_without_points"]) == (2, [2, 3])
+    header = write_csv(cameras).splitlines()[0].split(",")
+    assert f"lidars[{RIGHT}].n_valid" in header and "lidars" not in header
