@@ -28,6 +28,7 @@ from .anomaly import (
     FEATURE_SETS,
     feature_table,
     fit_model,
+    with_lidars,
 )
 from .atomic import save_figure
 from .errors import RecordingError
@@ -115,7 +116,8 @@ def evaluate(fused: Path, options: EvaluateOptions = EvaluateOptions()) -> dict[
         has = {name: np.array([name in c for c in cond_of]) for name in names}
         fits: dict[str, dict[str, Any]] = {}
         for fit_on in ["self", *(["reference"] if cam.camera in refs else [])]:
-            for set_name, features in FEATURE_SETS.items():
+            for set_name, base in FEATURE_SETS.items():
+                features = with_lidars(base, rows)
                 table = feature_table(rows, features)
                 train = table if fit_on == "self" else feature_table(refs[cam.camera], features)
                 model = fit_model(

@@ -18,6 +18,7 @@ from .anomaly import (
     CameraModels,
     feature_table,
     fit_model,
+    lidar_features,
     save_model,
 )
 from .console import warn
@@ -67,14 +68,19 @@ class CameraTable:
 
 
 def camera_tables(
-    recording: str, cameras: Sequence[CameraFrames], feature_set: str
+    recording: str,
+    cameras: Sequence[CameraFrames],
+    feature_set: str,
+    lidars: Sequence[str] = (),
 ) -> list[CameraTable]:
-    """Return the feature tables of a recording's fused cameras (as `read_fused` gives them).
+    """Return the feature tables of a recording's fused cameras (as `read_fused` gives them):
+    the features of `feature_set`, then the per-LiDAR features `lidars` (see
+    `anomaly.lidar_features`).
 
     Frame-to-frame features are taken within each camera, so no change is computed
     across two cameras or two drives.
     """
-    features = FEATURE_SETS[feature_set]
+    features = (*FEATURE_SETS[feature_set], *lidars)
     return [
         CameraTable(recording, cam.camera, feature_table(cam.metrics, features))
         for cam in cameras
@@ -90,8 +96,10 @@ def fit_reference(
     contamination: float | str | None = DEFAULT_CONTAMINATION,
     deviation: float = DEFAULT_DEVIATION,
     summary: dict[str, Any] | None = None,
+    lidars: Sequence[str] = (),
 ) -> CameraModels:
-    """Fit one normal per camera name on the frames of its tables (what `train` writes).
+    """Fit one normal per camera name on the frames of its tables (what `train` writes);
+    `lidars` are the per-LiDAR features the tables end with.
 
     Each table (one drive's frames of a camera) is measured from its own per-feature
     median first, so a normal is the spread of frames within their drives, whatever
@@ -114,6 +122,7 @@ def fit_reference(
         contamination=contamination,
         deviation=deviation,
         summary=summary,
+        lidars=lidars,
     )
 
 
@@ -139,14 +148,16 @@ def fit_sampled(
     contamination: float | str | None = DEFAULT_CONTAMINATION,
     deviation: float = DEFAULT_DEVIATION,
     summary: dict[str, Any] | None = None,
+    lidars: Sequence[str] = (),
 ) -> CameraModels:
-    """Fit one normal per camera from its drives' summaries and sampled rows.
+    """Fit one normal per camera from its drives' summaries and sampled rows (whose
+    columns are the features of `feature_set`, then the per-LiDAR features `lidars`).
 
     rows[i] are the frames of drive i that `sample_counts` and `sample_indices` pick
     (not yet measured from its median). What `fit_reference` does after sampling, and
     what a fleet does with what its workers send.
     """
-    features = FEATURE_SETS[feature_set]
+    features = (*FEATURE_SETS[feature_set], *lidars)
     by_camera: dict[str, list[tuple[DriveSummary, npt.NDArray[np.float64]]]] = {}
     for s, r in zip(summaries, rows, strict=True):
         by_camera.setdefault(s.camera, []).append((s, r))
@@ -232,10 +243,11 @@ def train(
     if isinstance(inputs, str | Path) or not inputs:
         fail("inputs", "a non-empty sequence of fused .mcap files", inputs)
     check_output(out, force=options.force, inputs=tuple(Path(p) for p in inputs))
+    fused = [(Path(path).name, read_fused(path).cameras) for path in inputs]
+    # Rigs of several LiDARs: each one's own features, the same columns for every input.
+    lidars = lidar_features([r for _, cameras in fused for c in cameras for r in c.metrics])
     tables = [
-        t
-        for path in inputs
-        for t in camera_tables(Path(path).name, read_fused(path).cameras, options.features)
+        t for name, cameras in fused for t in camera_tables(name, cameras, options.features, lidars)
     ]
     model = fit_reference(
         tables,
@@ -243,6 +255,7 @@ def train(
         seed=options.seed,
         contamination=options.contamination,
         deviation=options.deviation,
+        lidars=lidars,
     )
     save_model(model, out)
     return model

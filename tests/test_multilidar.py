@@ -290,3 +290,29 @@ def test_layout_and_report_show_each_lidar(tmp_path: Path) -> None:
     assert (right["frames_without_points"], right["frame_indices_without_points"]) == (2, [2, 3])
     header = write_csv(cameras).splitlines()[0].split(",")
     assert f"lidars[{RIGHT}].n_valid" in header and "lidars" not in header
+
+
+def test_a_model_trained_on_a_rig_carries_each_lidars_features(tmp_path: Path) -> None:
+    """train writes the per-LiDAR features into the model file; fuse --model then flags
+    the frames a LiDAR is lost from, naming it."""
+    require(DRIVE_0052)
+    from mcapfuse.anomaly import load_model
+    from mcapfuse.train import train
+
+    clean, lost = tmp_path / "clean", tmp_path / "lost"
+    clean.mkdir()
+    lost.mkdir()
+    reference = clean / "fused.mcap"
+    fuse(rig_bag(clean, 10, mounts()), reference, FuseOptions(workers=1))
+    model_path = tmp_path / "rig.model.json"
+    train([reference], model_path)
+    features = load_model(model_path).features
+    assert f"lidars[{RIGHT}].n_valid" in features and f"d_lidars[{LEFT}].n_valid" in features
+    out = lost / "fused.mcap"
+    fuse(rig_bag(lost, 10, mounts(lost_from=8)), out, FuseOptions(workers=1, model=model_path))
+    scores = verdicts(out)
+    assert [v.frame_index for v in scores if list(v.lost_lidars) == [RIGHT]] == [8, 9]
+    assert all(
+        v.is_anomaly and v.reasons[0].startswith(f"lidar {RIGHT} n_total=0") for v in scores[8:]
+    )
+    assert not any(v.is_anomaly for v in scores[:8]), [list(v.reasons) for v in scores[:8]]
