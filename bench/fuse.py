@@ -219,10 +219,13 @@ def main(argv: list[str] | None = None) -> int:
         print()
         if "lidars" in best and "one" in best:
             per_frame = {k: 1e3 * best[k] / n for k in ("one", "lidars")}
+            cpu_frame = {k: 1e3 * cpu[k] / n for k in ("one", "lidars")}
             print(
                 f"one LiDAR {per_frame['one']:.1f} ms a frame, two LiDARs (the same points) "
                 f"{per_frame['lidars']:.1f} ms: ratio {best['lidars'] / best['one']:.3f}, "
-                f"{per_frame['lidars'] - per_frame['one']:+.1f} ms a frame for the second\n"
+                f"{per_frame['lidars'] - per_frame['one']:+.1f} ms a frame for the second; "
+                f"CPU {cpu_frame['one']:.1f} and {cpu_frame['lidars']:.1f} ms a frame: ratio "
+                f"{cpu['lidars'] / cpu['one']:.3f}\n"
             )
         if args.memory_frames:
             print("| recording | peak RSS, fuse --workers 1 |")

@@ -43,20 +43,38 @@ _SHM_DIR = "/dev/shm"
 
 @dataclass(frozen=True)
 class SharedPayload:
-    """Where a frame's image bytes and scan are: a segment, the image's length first,
-    then the (N, k) float32 scan at the next multiple of 64 bytes."""
+    """Where a frame's image bytes and scans are: a segment, the image's length first,
+    then each (N, k) float32 scan (one per LiDAR) at the next multiple of 64 bytes."""
 
     segment: str
     image_bytes: int
-    cloud_shape: tuple[int, int]
+    cloud_shapes: tuple[tuple[int, int], ...]
 
     @property
     def cloud_offset(self) -> int:
-        return _cloud_offset(self.image_bytes)
+        """Return where the first scan starts."""
+        return self.cloud_offsets[0]
+
+    @property
+    def cloud_offsets(self) -> tuple[int, ...]:
+        """Return where each scan starts."""
+        return _cloud_offsets(self.image_bytes, self.cloud_shapes)[0]
 
 
-def _cloud_offset(image_bytes: int) -> int:
-    return -(-image_bytes // _ALIGN) * _ALIGN
+def _align(offset: int) -> int:
+    return -(-offset // _ALIGN) * _ALIGN
+
+
+def _cloud_offsets(
+    image_bytes: int, shapes: Sequence[tuple[int, int]]
+) -> tuple[tuple[int, ...], int]:
+    """Return the offset of each (N, k) float32 scan after an image, and the end of the last."""
+    offsets, end = [], image_bytes
+    for n, k in shapes:
+        start = _align(end)
+        offsets.append(start)
+        end = start + 4 * n * k
+    return tuple(offsets), end
 
 
 class PayloadSlots:
@@ -66,15 +84,17 @@ class PayloadSlots:
         self._segments: list[SharedMemory | None] = []  # by slot; None: none made yet
         self._free: list[int] = []
 
-    def put(self, image: bytes, cloud: npt.NDArray[np.float32]) -> tuple[int, SharedPayload] | None:
-        """Copy a frame's payload into a free slot; return the slot and where it lies, or
-        None when no shared memory can hold it (send the frame by pipe then)."""
-        cloud = np.ascontiguousarray(cloud, dtype=np.float32)
-        if cloud.ndim != 2:
+    def put(
+        self, image: bytes, *clouds: npt.NDArray[np.float32]
+    ) -> tuple[int, SharedPayload] | None:
+        """Copy a frame's payload (its image, its scans) into a free slot; return the slot
+        and where it lies, or None when no shared memory can hold it (send the frame by
+        pipe then)."""
+        arrays = [np.ascontiguousarray(c, dtype=np.float32) for c in clouds]
+        if not arrays or any(c.ndim != 2 for c in arrays):
             return None
-        shape = (int(cloud.shape[0]), int(cloud.shape[1]))
-        offset = _cloud_offset(len(image))
-        need = offset + cloud.nbytes
+        shapes = tuple((int(c.shape[0]), int(c.shape[1])) for c in arrays)
+        offsets, need = _cloud_offsets(len(image), shapes)
         if not self._free:
             self._free.append(len(self._segments))
             self._segments.append(None)
@@ -89,10 +109,12 @@ class PayloadSlots:
                 return None
         buf = _buffer(segment)
         buf[: len(image)] = image
-        view = np.ndarray(shape, np.float32, buffer=buf, offset=offset)
-        view[...] = cloud
-        del view, buf  # no export left, so the segment can be closed
-        return slot, SharedPayload(segment.name, len(image), shape)
+        for cloud, shape, offset in zip(arrays, shapes, offsets, strict=True):
+            view = np.ndarray(shape, np.float32, buffer=buf, offset=offset)
+            view[...] = cloud
+            del view
+        del buf  # no export left, so the segment can be closed
+        return slot, SharedPayload(segment.name, len(image), shapes)
 
     def take_back(self, slot: int, lengths: Sequence[int]) -> list[bytes]:
         """Return the byte strings of `lengths` a worker wrote into a slot (`give_back`)."""
@@ -161,19 +183,20 @@ def _remove(segment: SharedMemory) -> None:
 _mapped: OrderedDict[str, SharedMemory] = OrderedDict()  # in a worker: segment name -> map
 
 
-def take(payload: SharedPayload) -> tuple[bytes, npt.NDArray[np.float32]]:
-    """In a worker: return copies of a frame's image bytes and (N, k) scan."""
+def take(payload: SharedPayload) -> tuple[bytes, list[npt.NDArray[np.float32]]]:
+    """In a worker: return copies of a frame's image bytes and (N, k) scans."""
     segment = _mapped.pop(payload.segment, None) or SharedMemory(name=payload.segment)
     _mapped[payload.segment] = segment  # most recent last
     while len(_mapped) > WORKER_MAPPINGS:
         _mapped.popitem(last=False)[1].close()
     buf = _buffer(segment)
     image = bytes(buf[: payload.image_bytes])
-    cloud = np.ndarray(
-        payload.cloud_shape, np.float32, buffer=buf, offset=payload.cloud_offset
-    ).copy()
+    clouds = [
+        np.ndarray(shape, np.float32, buffer=buf, offset=offset).copy()
+        for shape, offset in zip(payload.cloud_shapes, payload.cloud_offsets, strict=True)
+    ]
     del buf
-    return image, cloud
+    return image, clouds
 
 
 def give_back(payload: SharedPayload, parts: Sequence[bytes]) -> tuple[int, ...] | None:

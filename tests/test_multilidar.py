@@ -316,3 +316,14 @@ def test_a_model_trained_on_a_rig_carries_each_lidars_features(tmp_path: Path) -
         v.is_anomaly and v.reasons[0].startswith(f"lidar {RIGHT} n_total=0") for v in scores[8:]
     )
     assert not any(v.is_anomaly for v in scores[:8]), [list(v.reasons) for v in scores[:8]]
+
+
+def test_two_workers_write_the_bytes_of_one(tmp_path: Path) -> None:
+    """Several scans a frame go to the workers through shared memory: the output of two
+    workers is that of one, byte for byte."""
+    require(DRIVE_0052)
+    bag = rig_bag(tmp_path, 6, mounts(lost_from=4))
+    one, two = tmp_path / "one.mcap", tmp_path / "two.mcap"
+    fuse(bag, one, FuseOptions(workers=1))
+    fuse(bag, two, FuseOptions(workers=2))
+    assert one.read_bytes() == two.read_bytes()

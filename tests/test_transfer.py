@@ -25,11 +25,11 @@ def test_payload_round_trip() -> None:
         assert put is not None
         _, payload = put
         assert payload.cloud_offset % 64 == 0 and payload.cloud_offset >= len(image)
-        data, got = take(payload)
+        data, (got,) = take(payload)
         assert data == image
         np.testing.assert_array_equal(got, points)
         got[0, 0] = 99.0  # a copy: the segment is untouched
-        np.testing.assert_array_equal(take(payload)[1], points)
+        np.testing.assert_array_equal(take(payload)[1][0], points)
     finally:
         slots.close()
 
@@ -40,7 +40,27 @@ def test_a_non_contiguous_scan_is_copied_in_order() -> None:
         wide = cloud(500, 6)
         put = slots.put(b"png", wide[:, ::2])
         assert put is not None
-        np.testing.assert_array_equal(take(put[1])[1], wide[:, ::2])
+        np.testing.assert_array_equal(take(put[1])[1][0], wide[:, ::2])
+    finally:
+        slots.close()
+
+
+def test_several_scans_round_trip_each_aligned() -> None:
+    """A frame of several LiDARs: each scan (of its own width) comes back as it went,
+    each on a 64-byte boundary after the one before it."""
+    slots = PayloadSlots()
+    try:
+        scans = [cloud(333, 4, seed=1), cloud(0, 5), cloud(1000, 5, seed=2)]
+        put = slots.put(b"x" * 100, *scans)
+        assert put is not None
+        payload = put[1]
+        offsets = payload.cloud_offsets
+        assert all(o % 64 == 0 for o in offsets) and offsets[0] >= 100
+        assert offsets[1] >= offsets[0] + scans[0].nbytes and offsets[2] >= offsets[1]
+        data, got = take(payload)
+        assert data == b"x" * 100 and len(got) == 3
+        for want, have in zip(scans, got, strict=True):
+            np.testing.assert_array_equal(have, want)
     finally:
         slots.close()
 
@@ -63,7 +83,7 @@ def test_slots_are_reused_and_grown() -> None:
         assert grown[1].segment != first[1].segment
         with pytest.raises(FileNotFoundError):  # the small segment is gone
             SharedMemory(name=first[1].segment)
-        np.testing.assert_array_equal(take(grown[1])[1], big)
+        np.testing.assert_array_equal(take(grown[1])[1][0], big)
     finally:
         slots.close()
     for put in (second, grown):

@@ -3,8 +3,8 @@
 `FramePool` submits `FrameTask`s to a pool of processes (or fuses them in this
 process with one worker) and hands the results back in submission order, at most
 `2 * workers` frames in flight. A frame's image bytes and scan go to the worker
-through shared memory when there is room (mcapfuse.transfer) and it has one scan, and
-its serialised messages come back the same way; otherwise through the pool's pipe.
+through shared memory when there is room (mcapfuse.transfer), and its serialised
+messages come back the same way; otherwise through the pool's pipe.
 """
 
 from __future__ import annotations
@@ -85,17 +85,20 @@ class _SharedResult:
 
 
 def _fuse_shared(
-    task: FrameTask, payload: SharedPayload, scan: PointCloud
+    task: FrameTask, payload: SharedPayload, scans: tuple[PointCloud, ...]
 ) -> FrameResult | _SharedResult | str:
-    """In a worker: fill in a one-scan task's image bytes and `scan`'s points (both sent
+    """In a worker: fill in a task's image bytes and the points of its `scans` (all sent
     empty) from shared memory, fuse, and put the serialised messages back there when they
     fit."""
-    data, cloud = take(payload)
-    scan = replace(scan, data=cloud)
-    lidar = replace(
-        task.scans[0], xyz=scan.xyz, intensity=scan.field("intensity"), ring=scan.field("ring")
-    )
-    result = _fuse_or_skip(replace(task, image=replace(task.image, data=data), scans=(lidar,)))
+    data, clouds = take(payload)
+    lidars = []
+    for lidar, scan, cloud in zip(task.scans, scans, clouds, strict=True):
+        full = replace(scan, data=cloud)
+        lidars.append(
+            replace(lidar, xyz=full.xyz, intensity=full.field("intensity"), ring=full.field("ring"))
+        )
+    image = replace(task.image, data=data)
+    result = _fuse_or_skip(replace(task, image=image, scans=tuple(lidars)))
     if isinstance(result, str):
         return result
     lengths = give_back(payload, [result.overlay, result.depth, result.panel, result.points])
@@ -138,20 +141,23 @@ class FramePool(Generic[TagT]):
         self.slots.close()
 
     def submit(self, tag: TagT, task: FrameTask, scans: tuple[PointCloud, ...]) -> None:
-        """Start fusing `task`, whose points are those of `scans` (one scan is sent
-        through shared memory when there is room for it and the image's bytes; several
-        through the pipe)."""
+        """Start fusing `task`, whose points are those of `scans` (one per LiDAR scan of
+        the task, sent through shared memory when there is room for them and the image's
+        bytes)."""
         job: Future[Any] | FrameResult | str  # Future of what _fuse_shared or _fuse_or_skip return
         slot = None
         if self.pool is None:
             job = _fuse_or_skip(task)
-        elif len(scans) == 1 and (shared := self.slots.put(task.image.data, scans[0].data)):
-            scan = scans[0]
+        elif (shared := self.slots.put(task.image.data, *(s.data for s in scans))) is not None:
             slot, payload = shared
-            lidar = replace(task.scans[0], xyz=_NO_POINTS, intensity=None, ring=None)
-            bare = replace(task, image=replace(task.image, data=b""), scans=(lidar,))
-            no_points = np.zeros((0, scan.data.shape[1]), np.float32)
-            job = self.pool.submit(_fuse_shared, bare, payload, replace(scan, data=no_points))
+            bare_scans = tuple(
+                replace(lidar, xyz=_NO_POINTS, intensity=None, ring=None) for lidar in task.scans
+            )
+            bare = replace(task, image=replace(task.image, data=b""), scans=bare_scans)
+            empty = tuple(
+                replace(s, data=np.zeros((0, s.data.shape[1]), np.float32)) for s in scans
+            )
+            job = self.pool.submit(_fuse_shared, bare, payload, empty)
         else:  # no shared memory to spare: through the pool's pipe
             job = self.pool.submit(_fuse_or_skip, task)
         self.inflight.append((tag, job, slot))
