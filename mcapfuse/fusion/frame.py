@@ -47,6 +47,13 @@ from .colour import (
     depth_limits,
 )
 from .colourbar import draw_colour_bar
+from .lidars import (
+    LidarContribution,
+    LidarScan,
+    contributions,
+    union_projection,
+    union_quality,
+)
 from .metrics import (
     FrameMetrics,
     ImageQuality,
@@ -54,7 +61,6 @@ from .metrics import (
     count_nonfinite,
     frame_metrics,
     image_quality,
-    lidar_quality,
 )
 from .render import (
     encode_jpeg,
@@ -176,24 +182,6 @@ class RenderOptions:
 
 
 @dataclass(frozen=True, eq=False)
-class LidarScan:
-    """One LiDAR's scan paired with a camera image.
-
-    xyz (N, 3) float32 points in the LiDAR's own frame, intensity (N,) or None, ring (N,)
-    the points' laser numbers (a PointCloud2 "ring" field) or None; T_cam_lidar 4x4 (the
-    LiDAR's frame to the camera's) at the image's time; sync_offset_ms the image's stamp
-    minus the scan's.
-    """
-
-    topic: str
-    xyz: npt.NDArray[np.float32]
-    intensity: npt.NDArray[np.float32] | None
-    T_cam_lidar: FloatArray
-    sync_offset_ms: float
-    ring: npt.NDArray[np.float32] | None = None
-
-
-@dataclass(frozen=True, eq=False)
 class FrameTask:
     """Everything a worker needs to fuse one camera image with the LiDARs' scans.
 
@@ -215,25 +203,6 @@ class FrameTask:
     def sync_offset_ms(self) -> float:
         """Return the largest offset in size of the scans (the first of equal sizes)."""
         return max((s.sync_offset_ms for s in self.scans), key=abs)
-
-
-@dataclass(frozen=True)
-class LidarContribution:
-    """What one LiDAR contributes to a fused frame; the fields of the LidarContribution
-    message (counts 0 when it is not paired, see FusionMetrics.lidars)."""
-
-    lidar_topic: str
-    paired: bool
-    n_total: int
-    n_valid: int
-    coverage_pct: float
-    n_nonfinite: int
-    sync_offset_ms: float
-    intensity_mean: float
-    near_return_fraction: float
-    returns_near_fraction: float
-    returns_mid_fraction: float
-    returns_far_fraction: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -294,7 +263,7 @@ def fuse_frame(task: FrameTask) -> FrameResult:
     if not task.scans:
         raise ValueError(f"camera {task.camera} frame {task.frame_index}: no scan to fuse")
     projections = [project_points(s.xyz, s.T_cam_lidar, model) for s in task.scans]
-    proj = _union(projections, [len(s.xyz) for s in task.scans])
+    proj = union_projection(projections, [len(s.xyz) for s in task.scans])
     colours = depth_colours(
         proj.depth_m,
         near_m=o.near_m,
@@ -343,79 +312,13 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         panel=jpeg(views.panel),
         points=points,
         metrics=metrics,
-        lidar=_union_quality(task.scans),
+        lidar=union_quality(task.scans),
         quality=image_quality(image),
         sync_offset_ms=task.sync_offset_ms,
         alignment=alignment,
         evidence=evidence,
-        contributions=_contributions(task, projections, nonfinite),
+        contributions=contributions(task.lidar_topics, task.scans, projections, nonfinite),
     )
-
-
-def _union(projections: list[Projection], sizes: list[int]) -> Projection:
-    """Return the projection of the scans' points taken together, in scan order: indices
-    count through the scans (sizes: their point counts)."""
-    if len(projections) == 1:
-        return projections[0]
-    starts = np.cumsum([0, *sizes[:-1]])
-    return Projection(
-        index=np.concatenate([p.index + s for p, s in zip(projections, starts, strict=True)]),
-        uv=np.concatenate([p.uv for p in projections]),
-        depth_m=np.concatenate([p.depth_m for p in projections]),
-        front=np.concatenate([p.front + s for p, s in zip(projections, starts, strict=True)]),
-    )
-
-
-def _union_quality(scans: tuple[LidarScan, ...]) -> LidarQuality:
-    """Return the LiDAR quality of the scans' points taken together, each point's range
-    from its own LiDAR (the intensities of a scan without any count as missing)."""
-    if len(scans) == 1:
-        return lidar_quality(scans[0].xyz, scans[0].intensity)
-    xyz = np.concatenate([s.xyz for s in scans])
-    intensity = None
-    if any(s.intensity is not None for s in scans):
-        intensity = np.concatenate(
-            [
-                np.full(len(s.xyz), np.nan, np.float32) if s.intensity is None else s.intensity
-                for s in scans
-            ]
-        )
-    return lidar_quality(xyz, intensity)
-
-
-def _contributions(
-    task: FrameTask, projections: list[Projection], nonfinite: list[int]
-) -> tuple[LidarContribution, ...]:
-    """Return what each LiDAR of the pass contributes (none with one LiDAR)."""
-    if len(task.lidar_topics) < 2:
-        return ()
-    by_topic = {s.topic: i for i, s in enumerate(task.scans)}
-    out = []
-    for topic in task.lidar_topics:
-        i = by_topic.get(topic)
-        if i is None:
-            out.append(LidarContribution(topic, False, 0, 0, 0.0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-            continue
-        scan = task.scans[i]
-        m = frame_metrics(len(scan.xyz), projections[i], n_nonfinite=nonfinite[i])
-        q = lidar_quality(scan.xyz, scan.intensity)
-        out.append(
-            LidarContribution(
-                lidar_topic=topic,
-                paired=True,
-                n_total=m.n_total,
-                n_valid=m.n_valid,
-                coverage_pct=m.coverage_pct,
-                n_nonfinite=m.n_nonfinite,
-                sync_offset_ms=scan.sync_offset_ms,
-                intensity_mean=q.intensity_mean,
-                near_return_fraction=q.near_return_fraction,
-                returns_near_fraction=q.returns_near_fraction,
-                returns_mid_fraction=q.returns_mid_fraction,
-                returns_far_fraction=q.returns_far_fraction,
-            )
-        )
-    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -468,7 +371,7 @@ def _draw(
 
 
 def _alignment(
-    image: npt.NDArray[np.uint8], task: LidarScan, model: CameraModel, proj: Projection
+    image: npt.NDArray[np.uint8], scan: LidarScan, model: CameraModel, proj: Projection
 ) -> tuple[FloatArray, AlignmentEvidence]:
     """Score the recorded extrinsic and small rotations of it (Levinson and Thrun 2013).
 
@@ -476,15 +379,15 @@ def _alignment(
     only among the points that land in the image widened by ALIGNMENT_MARGIN_DEG (about
     a third of a KITTI scan): farther ones no rotation tried brings into view, and the
     scan-line neighbours of those it can are within the margin too. The scan lines are
-    the task's `ring` numbers, else found from those points' elevations (`scan_lines`),
+    the scan's `ring` numbers, else found from those points' elevations (`scan_lines`),
     whatever order the points are stored in.
     """
     # Of the points in front of the camera (proj.front): the others are nowhere near.
     near = proj.front[
-        points_near_view(task.xyz[proj.front], task.T_cam_lidar, model, ALIGNMENT_MARGIN_DEG)
+        points_near_view(scan.xyz[proj.front], scan.T_cam_lidar, model, ALIGNMENT_MARGIN_DEG)
     ]
-    pts = task.xyz[near]
-    lines = scan_lines(pts, ring=None if task.ring is None else task.ring[near])
+    pts = scan.xyz[near]
+    lines = scan_lines(pts, ring=None if scan.ring is None else scan.ring[near])
     weights = depth_discontinuities(pts, lines=lines)
     edges = weights > 0
     edge = edge_map(image, scale=EDGE_SCALE)
@@ -497,5 +400,5 @@ def _alignment(
         scan_lines=lines.count,
         line_fraction=lines.on_line_fraction,
     )
-    scores = perturbation_scores(edge, pts[edges], weights[edges], task.T_cam_lidar, model)
+    scores = perturbation_scores(edge, pts[edges], weights[edges], scan.T_cam_lidar, model)
     return scores, evidence
