@@ -203,7 +203,7 @@ def test_an_output_not_made_by_a_fleet_is_kept(
 
 def test_scoring_a_pass_that_kept_no_frames_to_score_says_so(tmp_path: Path) -> None:
     """A result that is not a deferred pass's (no `unscored`) is refused by name."""
-    undeferred = Pending("drive_a", 3, 0.1, summary=FuseSummary(tmp_path / "a.mcap", "/v", {}))
+    undeferred = Pending("drive_a", 3, 0.1, summary=FuseSummary(tmp_path / "a.mcap", ("/v",), {}))
     job = FuseJob("drive_a", tmp_path / "in.mcap", tmp_path / "out.mcap", FuseOptions(), {})
     for result in (Done("drive_a", 3, 0.1), undeferred):
         with pytest.raises(TypeError, match="recording drive_a: not the result of a deferred"):
