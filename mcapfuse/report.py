@@ -28,8 +28,10 @@ __all__ = [
     "CameraFrames",
     "CameraSummary",
     "CoverageTable",
+    "DriveFields",
     "FusedRecording",
     "LidarTable",
+    "LostLidarFields",
     "Report",
     "ReportOptions",
     "Summary",
@@ -92,6 +94,13 @@ class DriveFields(TypedDict, total=False):
     drive_reasons: list[str]
 
 
+class LostLidarFields(TypedDict, total=False):
+    """With several LiDARs: the frames flagged because a LiDAR gave them no points
+    (absent when there are none, so a one-LiDAR file reads as before)."""
+
+    lost_lidar_frames: int
+
+
 class _AnomalyScores(TypedDict):
     frames_evaluated: int
     anomalous_frames: int
@@ -110,7 +119,7 @@ class _AnomalyScores(TypedDict):
 
 # (Optional keys by inheritance from total=False classes, not NotRequired: under postponed
 # annotations, TypedDict's __required_keys__ would not see NotRequired at run time.)
-class AnomalyTable(_AnomalyScores, DriveFields):
+class AnomalyTable(_AnomalyScores, DriveFields, LostLidarFields):
     """Table 3 of one camera: its frames' anomaly scores and verdicts, and the rule."""
 
 
@@ -175,7 +184,14 @@ def _table3(rows: Sequence[dict[str, Any]]) -> AnomalyTable | None:
         "model": rows[0].get("model", ""),
         "example_anomalous_frames": sorted(int(r["frame_index"]) for r in worst),
         **_drive_fields(rows[0]),
+        **_lost_fields(rows),
     }
+
+
+def _lost_fields(rows: Sequence[dict[str, Any]]) -> LostLidarFields:
+    """Return how many frames a lost LiDAR flagged (nothing when none did)."""
+    lost = sum(1 for r in rows if r.get("lost_lidars"))
+    return {"lost_lidar_frames": lost} if lost else {}
 
 
 def _drive_fields(row: dict[str, Any]) -> DriveFields:
@@ -341,6 +357,8 @@ def _rule_text(table3: AnomalyTable) -> str:
         rule = f"a feature > {table3['deviation_threshold']:g} robust SDs from normal"
     else:
         rule = f"score > {table3['threshold']:.4f} (a fixed share)"
+    if "lost_lidar_frames" in table3:
+        rule += f", or a LiDAR that gave no points ({table3['lost_lidar_frames']} frames)"
     if "normal" in table3:
         return (
             f"{rule}, each frame from its drive's median of {table3['drive_frames']} frames; "

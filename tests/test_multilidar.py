@@ -176,6 +176,7 @@ def test_a_lidar_lost_from_frame_20_is_flagged_and_named_on_every_frame_from_20(
     summary = fuse(rig_bag(tmp_path, 40, rig), out, FuseOptions(workers=1))
     assert summary.cameras["front"].fused == 40
     assert summary.cameras["front"].lidar_missing == {RIGHT: 20}
+    assert summary.tables["front"]["anomaly"]["lost_lidar_frames"] == 20
     metrics = [m for _, _, m in decoded(out, "/fusion/front/metrics")]
     scores = verdicts(out)
     assert len(metrics) == len(scores) == 40

@@ -12,6 +12,7 @@ from mcapfuse.report import (
     CameraFrames,
     CameraSummary,
     CoverageTable,
+    DriveFields,
     format_tables,
     report_json,
     summarise,
@@ -77,7 +78,8 @@ def test_anomaly_table_by_hand_with_and_without_a_model() -> None:
     )
     scored = summarise([CameraFrames("cam", metrics_rows(), model)])["cam"]["anomaly"]
     assert scored is not None
-    assert set(scored) == AnomalyTable.__required_keys__ | AnomalyTable.__optional_keys__
+    # The drive fields, and no lost LiDAR's count: one LiDAR.
+    assert set(scored) == AnomalyTable.__required_keys__ | DriveFields.__optional_keys__
     assert (scored["normal"], scored["drive_deviation"]) == ("cam", 2.5)
 
 
