@@ -20,6 +20,7 @@ import numpy as np
 
 from .atomic import save_figure, write_atomic
 from .errors import RecordingError
+from .report_objects import ObjectTable, format_objects, object_table
 from .validate import check_flag, fail
 
 __all__ = [
@@ -53,6 +54,7 @@ class CameraFrames:
     camera: str
     metrics: list[dict[str, Any]] = field(default_factory=list)
     anomaly: list[dict[str, Any]] = field(default_factory=list)
+    objects: list[dict[str, Any]] = field(default_factory=list)
 
 
 class CoverageTable(TypedDict):
@@ -137,6 +139,7 @@ class CameraSummary(_CameraTables, total=False):
 
     calibration_suspect_frames: list[int]
     lidars: list[LidarTable]
+    objects: ObjectTable  # for recordings with 3D boxes (report_objects)
 
 
 # {camera: its tables}, as `mcapfuse report` prints them and --json writes them.
@@ -234,7 +237,7 @@ def _lidar_tables(rows: Sequence[dict[str, Any]]) -> list[LidarTable]:
 
 def summarise(cameras: Sequence[CameraFrames]) -> Summary:
     """Return {camera: {"coverage": Table 2, "anomaly": Table 3 or None}} (and, with
-    several LiDARs, "lidars": a table per LiDAR)."""
+    several LiDARs, "lidars": a table per LiDAR; with 3D boxes, "objects"))."""
     out: Summary = {}
     for c in cameras:
         if not c.metrics:
@@ -243,6 +246,9 @@ def summarise(cameras: Sequence[CameraFrames]) -> Summary:
         lidars = _lidar_tables(c.metrics)
         if lidars:
             tables["lidars"] = lidars
+        objects = object_table(c.objects)
+        if objects is not None:
+            tables["objects"] = objects
         out[c.camera] = tables
     return out
 
@@ -274,7 +280,7 @@ class FusedRecording:
     labels: dict[int, dict[str, float]] = field(default_factory=dict)
 
 
-_ROW_SCHEMAS = ("mcapfuse.FusionMetrics", "mcapfuse.AnomalyScore")
+_ROW_SCHEMAS = ("mcapfuse.FusionMetrics", "mcapfuse.AnomalyScore", "mcapfuse.ObjectMetrics")
 
 
 def read_fused(path: Path) -> FusedRecording:
@@ -322,11 +328,11 @@ def read_fused(path: Path) -> FusedRecording:
                 continue
             camera = channel.topic.split("/")[2]
             cam = cams.setdefault(camera, CameraFrames(camera))
-            rows = (
-                cam.metrics
-                if schema is not None and schema.name == _ROW_SCHEMAS[0]
-                else cam.anomaly
-            )
+            name = schema.name if schema is not None else ""
+            if name == _ROW_SCHEMAS[2]:
+                cam.objects.append(message_fields(msg))  # its objects as dicts too
+                continue
+            rows = cam.metrics if name == _ROW_SCHEMAS[0] else cam.anomaly
             rows.append(message_fields(msg))
     if not cams:
         raise RecordingError(
@@ -335,6 +341,7 @@ def read_fused(path: Path) -> FusedRecording:
     for cam in cams.values():
         cam.metrics.sort(key=lambda r: r["frame_index"])
         cam.anomaly.sort(key=lambda r: r["frame_index"])
+        cam.objects.sort(key=lambda r: r["frame_index"])
     return FusedRecording([cams[k] for k in sorted(cams)], labels)
 
 
@@ -417,6 +424,8 @@ def format_tables(summary: Summary) -> str:
                     ]
                 )
             )
+        if "objects" in s:
+            blocks.append(format_objects(camera, s["objects"]))
     return "\n\n".join(blocks)
 
 

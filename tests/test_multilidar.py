@@ -19,6 +19,7 @@ from test_fuse import decoded
 
 from mcapfuse.cli import main
 from mcapfuse.fuse import FuseOptions, fuse
+from mcapfuse.fusion.frame import RenderOptions
 
 W, H = 1242, 375
 LEFT, RIGHT = "/lidar_left/points", "/lidar_right/points"
@@ -328,3 +329,53 @@ def test_two_workers_write_the_bytes_of_one(tmp_path: Path) -> None:
     fuse(bag, one, FuseOptions(workers=1))
     fuse(bag, two, FuseOptions(workers=2))
     assert one.read_bytes() == two.read_bytes()
+
+
+def test_coloured_points_hold_both_sensors_in_the_first_ones_frame(tmp_path: Path) -> None:
+    """With two LiDARs the coloured points are every sensor's points that land in the
+    image, expressed in the first LiDAR's frame (its frame_id), each in the camera's
+    colour at OpenCV's pixel of it."""
+    require(DRIVE_0052)
+    rig = mounts()
+    out = tmp_path / "fused.mcap"
+    views = ("points", "colored_points")
+    fuse(rig_bag(tmp_path, 2, rig), out, FuseOptions(workers=1, render=RenderOptions(views=views)))
+    clouds = [m for _, _, m in decoded(out, "/fusion/front/colored_points")]
+    metrics = [m for _, _, m in decoded(out, "/fusion/front/metrics")]
+    assert len(clouds) == len(metrics) == 2
+    left = rig[0]
+    for i, (cloud, m) in enumerate(zip(clouds, metrics, strict=True)):
+        assert cloud.frame_id == left.frame and cloud.point_stride == 16
+        raw = np.frombuffer(cloud.data, np.uint8).reshape(-1, 16)
+        xyz = raw[:, :12].copy().view(np.float32).reshape(-1, 3)
+        rgb = raw[:, 12:15].astype(np.int64)
+        assert len(xyz) == m.n_valid == sum(c.n_valid for c in m.lidars)
+        # Each sensor's in-image points, moved into the left sensor's frame by hand.
+        expected = []
+        for mount in rig:
+            xyz32 = sensor_points(i, mount)
+            pts = xyz32.astype(np.float64)
+            M = np.linalg.inv(left.T_velo_sensor) @ mount.T_velo_sensor
+            moved = pts @ M[:3, :3].T + M[:3, 3]
+            uv, _ = opencv_valid(xyz32, mount)
+            expected.append((moved[_in_image(pts, mount)], uv))
+        want_xyz = np.concatenate([e[0] for e in expected])
+        np.testing.assert_allclose(xyz, want_xyz, atol=2e-4)
+        uv = np.floor(np.concatenate([e[1] for e in expected])).astype(np.int64)
+        bgr = imread(DRIVE_0052 / f"image_02/data/{i:010d}.png")
+        np.testing.assert_array_equal(rgb, bgr[uv[:, 1], uv[:, 0]][:, ::-1].astype(np.int64))
+
+
+def _in_image(pts: np.ndarray, mount: Mount) -> np.ndarray:
+    """Return which of a sensor's points land in the image (opencv_valid's test)."""
+    T_velo_cam, K = kitti_camera_pose(RAW_DATE)
+    T = np.linalg.inv(T_velo_cam) @ mount.T_velo_sensor
+    rvec, _ = cv2.Rodrigues(T[:3, :3])
+    z = pts @ T[2, :3] + T[2, 3]
+    front = z > 0
+    uv = np.full((len(pts), 2), np.nan)
+    uv[front] = cv2.projectPoints(pts[front], rvec, T[:3, 3], K, None)[0].reshape(-1, 2)
+    inside: npt.NDArray[np.bool_] = (
+        front & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    )
+    return inside

@@ -17,7 +17,7 @@ from ..errors import RecordingError, UsageError
 from ..geometry import Projection, project_points
 from ..imaging import decode_image
 from ..messages import timestamp
-from ..types import CameraModel, FloatArray, Image
+from ..types import Box3D, CameraModel, FloatArray, Image
 from ..validate import (
     check_choice,
     check_int,
@@ -36,6 +36,7 @@ from .alignment import (
     scan_lines,
 )
 from .annotations import points_annotation_bytes
+from .colored import colored_points_bytes
 from .colour import (
     COLORMAPS,
     DEFAULT_FAR_M,
@@ -51,6 +52,7 @@ from .lidars import (
     LidarContribution,
     LidarScan,
     contributions,
+    union_points,
     union_projection,
     union_quality,
 )
@@ -62,6 +64,7 @@ from .metrics import (
     frame_metrics,
     image_quality,
 )
+from .objects import BoxCount, draw_objects
 from .render import (
     encode_jpeg,
     label_panel,
@@ -84,15 +87,20 @@ __all__ = [
 ]
 
 #: The views a fused frame can hold (`fuse --views`), each a channel `/fusion/C/<view>`:
-#: JPEG images of the overlay, the depth view and the three-panel view, and the points
-#: as foxglove.ImageAnnotations.
-VIEWS = ("overlay", "depth", "panel", "points")
+#: JPEG images of the overlay, the depth view and the three-panel view, the points
+#: as foxglove.ImageAnnotations, and the points the camera sees in its colours as a
+#: foxglove.PointCloud (fusion.colored).
+VIEWS = ("overlay", "depth", "panel", "points", "colored_points")
 #: How far beyond the image (degrees of rotation) depth edges are looked for: the largest
 #: rotation the alignment tries (4 steps of 0.5 degrees) and a scan-line neighbour's
 #: largest gap (1 degree, `depth_discontinuities`), and half a degree to spare.
 ALIGNMENT_MARGIN_DEG = 3.5
 #: The views written by default. The panel repeats the camera, depth and overlay views
 #: (which a layout shows side by side) at 2.6x their size: bench/size.py measures it.
+#: The coloured points are 16 bytes a point the camera sees (drive 0052: 16,300 a frame,
+#: 260 KB, 192 KB in the zstd chunks, +8.6 % on the fused file): by default they would
+#: take the fused file past the size target (1.25x its input; 1.24x without them, 1.35x
+#: with), so they are written when named (or with `all`, and by the demo).
 DEFAULT_VIEWS = ("overlay", "depth", "points")
 
 
@@ -188,7 +196,8 @@ class FrameTask:
     `scans` are those paired with the image (at least one), in the order of
     `lidar_topics`, every LiDAR of the pass; with more than one LiDAR the result holds a
     `LidarContribution` of each of them, paired or not (an empty `lidar_topics` is one
-    LiDAR: no contributions).
+    LiDAR: no contributions). boxes: the 3D boxes paired with the image, in the first
+    scan's frame, or None when the recording has none (fusion.objects).
     """
 
     camera: str
@@ -198,6 +207,7 @@ class FrameTask:
     model: CameraModel
     options: RenderOptions
     lidar_topics: tuple[str, ...] = ()
+    boxes: tuple[Box3D, ...] | None = None
 
     @property
     def sync_offset_ms(self) -> float:
@@ -227,6 +237,12 @@ class FrameResult:
     evidence: AlignmentEvidence  # what those scores rest on
     # One per LiDAR of the pass, with several (see FrameTask); empty with one.
     contributions: tuple[LidarContribution, ...] = ()
+    # foxglove.PointCloud of the coloured points (empty unless the view is asked for).
+    colored_points: bytes = b""
+    # foxglove.ImageAnnotations of the boxes in view, and their counts (the task's
+    # boxes None: empty, and None).
+    boxes: bytes = b""
+    objects: tuple[BoxCount, ...] | None = None
 
 
 def metric_lines(frame_index: int, m: FrameMetrics, sync_offset_ms: float) -> list[str]:
@@ -276,6 +292,13 @@ def fuse_frame(task: FrameTask) -> FrameResult:
     n_total = sum(len(s.xyz) for s in task.scans)
     metrics = frame_metrics(n_total, proj, n_nonfinite=sum(nonfinite))
     stamp = timestamp(task.image.timestamp_ns)
+    # Coloured points and boxes are in the first scan's frame, every LiDAR's points too.
+    first = task.scans[0]
+    wanted = "colored_points" in o.views or task.boxes is not None
+    xyz = union_points(task.scans) if wanted else first.xyz
+    colored = b""
+    if "colored_points" in o.views:  # before the views are drawn: the image as decoded
+        colored = colored_points_bytes(task.image.timestamp_ns, first.frame_id, xyz, proj, image)
 
     def jpeg(view: npt.NDArray[np.uint8] | None) -> bytes:
         if view is None:
@@ -303,6 +326,11 @@ def fuse_frame(task: FrameTask) -> FrameResult:
             max_points=o.annotation_points,
             thickness=o.annotation_thickness,
         )
+    boxes, objects = b"", None
+    if task.boxes is not None:
+        boxes, objects = draw_objects(
+            task.image.timestamp_ns, xyz, proj, task.boxes, first.T_cam_lidar, model
+        )
     return FrameResult(
         camera=task.camera,
         frame_index=task.frame_index,
@@ -318,6 +346,9 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         alignment=alignment,
         evidence=evidence,
         contributions=contributions(task.lidar_topics, task.scans, projections, nonfinite),
+        colored_points=colored,
+        boxes=boxes,
+        objects=objects,
     )
 
 

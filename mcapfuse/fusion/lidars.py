@@ -20,6 +20,7 @@ __all__ = [
     "LidarContribution",
     "LidarScan",
     "contributions",
+    "union_points",
     "union_projection",
     "union_quality",
 ]
@@ -32,7 +33,7 @@ class LidarScan:
     xyz (N, 3) float32 points in the LiDAR's own frame, intensity (N,) or None, ring (N,)
     the points' laser numbers (a PointCloud2 "ring" field) or None; T_cam_lidar 4x4 (the
     LiDAR's frame to the camera's) at the image's time; sync_offset_ms the image's stamp
-    minus the scan's.
+    minus the scan's; frame_id the scan's frame.
     """
 
     topic: str
@@ -41,6 +42,7 @@ class LidarScan:
     T_cam_lidar: FloatArray
     sync_offset_ms: float
     ring: npt.NDArray[np.float32] | None = None
+    frame_id: str = ""
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,24 @@ def union_projection(projections: list[Projection], sizes: list[int]) -> Project
         depth_m=np.concatenate([p.depth_m for p in projections]),
         front=np.concatenate([p.front + s for p, s in zip(projections, starts, strict=True)]),
     )
+
+
+def union_points(scans: tuple[LidarScan, ...]) -> npt.NDArray[np.float32]:
+    """Return the scans' points taken together (in scan order, as `union_projection`
+    counts them), each expressed in the first scan's frame: (N, 3) float32.
+
+    Through the camera: a point p of scan s is inv(T_cam_first) @ T_cam_s @ p, both at the
+    image's time, so the points of every LiDAR land where that LiDAR's projection put them.
+    """
+    first = scans[0]
+    if len(scans) == 1:
+        return first.xyz
+    to_first = np.linalg.inv(first.T_cam_lidar)
+    parts = []
+    for s in scans:
+        M = to_first @ s.T_cam_lidar
+        parts.append((s.xyz @ M[:3, :3].T + M[:3, 3]).astype(np.float32))
+    return np.concatenate(parts)
 
 
 def union_quality(scans: tuple[LidarScan, ...]) -> LidarQuality:

@@ -16,6 +16,7 @@ from ..errors import RecordingError
 from .decode import decoder_for, kind_of
 
 __all__ = [
+    "FUSED_PREFIX",
     "CameraChannels",
     "ChannelInfo",
     "Discovery",
@@ -37,6 +38,8 @@ _IMAGE_LEAVES = {
     "rgb",
     "color",
 }
+#: The topics of fuse's own channels (fuse/contract.py).
+FUSED_PREFIX = "/fusion/"
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,8 @@ class Discovery:
     transform_topics: list[str]
     channels: list[ChannelInfo] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    # Channels of 3D boxes (SceneUpdate, Detection3DArray), drawn in every fused camera.
+    box_topics: list[str] = field(default_factory=list)
 
     @property
     def lidar_label(self) -> str:
@@ -89,6 +94,8 @@ class Discovery:
             calib = cam.calibration_topic or "matched by frame_id at run time"
             lines.append(f"camera {cam.name}: {cam.image_topic}  calibration: {calib}  ({cam.how})")
         lines.append(f"transforms: {', '.join(self.transform_topics) or 'none'}")
+        if self.box_topics:
+            lines.append(f"boxes: {', '.join(self.box_topics)}")
         lines.extend(f"note: {n}" for n in self.notes)
         return "\n".join(lines)
 
@@ -192,7 +199,8 @@ def discover(
         return topic
 
     notes: list[str] = []
-    clouds = sorted(by_kind.get("pointcloud", []))
+    # fuse's coloured points (/fusion/C/colored_points) are a point cloud, not a LiDAR.
+    clouds = sorted(t for t in by_kind.get("pointcloud", []) if not t.startswith(FUSED_PREFIX))
     if lidars:
         lidar_topics = tuple(dict.fromkeys(need(t, "pointcloud", "--lidar") for t in lidars))
     elif not clouds:
@@ -223,4 +231,11 @@ def discover(
         else:
             calib, how = match_calibration(topic, calibs)
         out.append(CameraChannels(name, topic, calib, how))
-    return Discovery(lidar_topics, out, by_kind.get("transforms", []), infos, notes)
+    return Discovery(
+        lidar_topics,
+        out,
+        by_kind.get("transforms", []),
+        infos,
+        notes,
+        box_topics=by_kind.get("boxes", []),
+    )
