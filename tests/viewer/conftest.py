@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import DATA, copy_raw_drive, missing, require_module
+from conftest import DATA, copy_raw_drive, imdecode, missing, read_messages, require_module
 
 from mcapfuse.convert import convert
 from mcapfuse.fuse import FuseOptions, fuse
@@ -72,3 +72,17 @@ def drive(site: Site) -> dict[str, str]:
         "sidecar": "sidecar.mcap",
         "sidecar_layout": "sidecar.json",
     }
+
+
+@pytest.fixture(scope="module")
+def bare_saturation(site: Site, drive: dict[str, str]) -> float:
+    """The largest share of saturated pixels in a bare camera frame of the drive (the
+    reference the Image panels' points must rise above; see panels.saturated_share)."""
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    from .panels import saturated_share
+
+    topic = "/kitti/camera_color_left/image"
+    frames = read_messages(site.data / drive["fused"], topic, CompressedImage)
+    assert frames, f"no {topic} in {drive['fused']}"
+    return max(saturated_share(imdecode(m.data)) for _, m in frames)

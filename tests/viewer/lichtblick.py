@@ -2,9 +2,13 @@
 
 The app and the files are served on 127.0.0.1 by the harness's `rangeserver.py` (the
 remote-file source reads an .mcap by HTTP Range requests); Playwright drives Debian's
-Chromium, with SwiftShader standing in for a GPU so the 3D and Image panels render. A
-View is what a user would see once the data has loaded: the page's text, its errors, each
-panel's error and warning icons (with their tooltips), and the Alerts tab.
+Chromium, with SwiftShader standing in for a GPU so the 3D and Image panels render.
+
+A Look is what a user sees once the data has loaded, taken at once rather than panel by
+panel (the shared harness clicks each panel's settings and waits for the page to paint,
+which a page busy with a live source at --rate 1 does not do for seconds): one full-page
+screenshot, cut into each panel's picture, and one call into the page (probe.js) that
+reads each panel's box, text, settings-tree errors and logs from the app's own state.
 """
 
 from __future__ import annotations
@@ -20,9 +24,13 @@ import urllib.parse
 import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
 
 LAUNCH_ARGS = [
     "--no-sandbox",
@@ -99,18 +107,34 @@ def serve_site(lichtblick: Path, data: Path) -> Iterator[Site]:
         proc.wait(10)
 
 
+WAIT_LOADED = f"!document.body.innerText.includes({json.dumps(WAITING)})"
+PROBE = (Path(__file__).parent / "probe.js").read_text(encoding="utf-8").strip().rstrip(";")
+RENDER_PROBE = Path(__file__).parent / "render_probe.js"
+HEADER_PX = 30  # a panel's title bar, above what it draws
+
+
 @dataclass
-class View:
-    """What the page shows once loaded."""
+class PanelLook:
+    """One panel as shown: its picture (BGR, title bar cut off), text, settings errors, logs."""
 
+    pixels: npt.NDArray[np.uint8]
     text: str
-    loaded: bool  # there was a moment when no panel waited for messages
-    page_errors: list[str] = field(default_factory=list)
-    panels: dict[str, list[str]] = field(default_factory=dict)  # panel id -> icon messages
-    alerts: str = ""
+    errors: list[str]
+    logs: list[str]
 
-    def images_waiting(self) -> int:
-        return self.text.count(WAITING)
+
+@dataclass
+class Look:
+    """The page at one moment: its panels by id, its text, its errors, and where it is saved."""
+
+    panels: dict[str, PanelLook]
+    text: str
+    page_errors: list[str]
+    shot: Path
+
+    def panel(self, panel_id: str) -> PanelLook:
+        assert panel_id in self.panels, f"no panel {panel_id} on the page (see {self.shot})"
+        return self.panels[panel_id]
 
 
 def _dismiss_dialogs(page: Any) -> None:
@@ -119,70 +143,59 @@ def _dismiss_dialogs(page: Any) -> None:
         dialog.get_by_test_id("CloseIcon").click(timeout=2000)
 
 
-def _panel_icons(page: Any) -> dict[str, list[str]]:
-    """Open each panel's settings; return its error/warning icons' tooltips, by panel id."""
-    out: dict[str, list[str]] = {}
-    containers = page.locator('[data-testid^="panel-mouseenter-container"]')
-    for i in range(containers.count()):
-        box = containers.nth(i)
-        panel_id = (box.get_attribute("data-testid") or "").split(" ", 1)[-1]
-        # force: a busy page may not give the two still frames Playwright waits for.
-        box.locator('button[title="Settings"]').first.click(timeout=ACT_TIMEOUT_MS, force=True)
-        page.wait_for_timeout(500)
-        sidebar = page.get_by_test_id("sidebar-left")
-        messages = []
-        for test_id in ("ErrorIcon", "WarningIcon"):
-            icons = sidebar.get_by_test_id(test_id)
-            for j in range(icons.count()):
-                icons.nth(j).hover(timeout=ACT_TIMEOUT_MS, force=True)
-                page.wait_for_timeout(300)
-                tips = page.get_by_role("tooltip")
-                text = tips.first.inner_text(timeout=2000) if tips.count() else ""
-                messages.append(f"{test_id}: {text}")
-        out[panel_id] = messages
-    return out
-
-
-def _alerts(page: Any) -> str:
-    page.get_by_test_id("alerts-left").click(timeout=ACT_TIMEOUT_MS, force=True)
-    page.wait_for_timeout(500)
-    return str(page.get_by_test_id("sidebar-left").inner_text(timeout=ACT_TIMEOUT_MS))
-
-
-def open_view(
-    browser: Any, url: str, *, settle_ms: int = 3000, screenshot: Path | None = None
-) -> View:
-    """Open `url`, wait for the data (no panel waiting for messages), and look.
-
-    A file has loaded when the playback bar shows a time (a live source has no such bar).
-    """
-    context = browser.new_context(viewport={"width": 1600, "height": 1000})
+@contextmanager
+def open_page(
+    browser: Any,
+    url: str,
+    *,
+    viewport: tuple[int, int] = (1600, 1000),
+    init_script: Path | None = None,
+) -> Iterator[tuple[Any, list[str]]]:
+    """Open `url` in a fresh context; yield the page once no panel waits for messages, and
+    the list the page's uncaught errors go to. A file has loaded when the playback bar shows
+    a time; a live source has no such moment, so waiting ends when nothing waits. Raises
+    playwright's TimeoutError when a panel still waits after LOAD_TIMEOUT_MS."""
+    context = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]})
     errors: list[str] = []
     try:
+        if init_script is not None:
+            context.add_init_script(path=str(init_script))
         page = context.new_page()
         page.on("pageerror", lambda e: errors.append(str(e)[:500]))
         page.goto(url, wait_until="load", timeout=LOAD_TIMEOUT_MS)
         if "ds=remote-file" in url:
             page.get_by_test_id("PlaybackTime-text").wait_for(timeout=LOAD_TIMEOUT_MS)
-        else:
-            page.wait_for_timeout(settle_ms)  # for the layout and the first advertisement
         _dismiss_dialogs(page)
-        try:
-            page.wait_for_function(
-                f"!document.body.innerText.includes({json.dumps(WAITING)})",
-                timeout=LOAD_TIMEOUT_MS,
-                polling=250,
-            )
-            loaded = True
-        except Exception:  # playwright's TimeoutError: the View says what still waits
-            loaded = False
-        page.wait_for_timeout(settle_ms)
-        if screenshot is not None:
-            page.screenshot(path=str(screenshot), timeout=60_000)
-        view = View(str(page.locator("body").inner_text(timeout=30_000)), loaded, errors)
-        if loaded:  # else the panels may be rebuilding, and what waits is the answer
-            view.panels = _panel_icons(page)
-            view.alerts = _alerts(page)
-        return view
+        page.wait_for_function(WAIT_LOADED, timeout=LOAD_TIMEOUT_MS, polling=250)
+        yield page, errors
     finally:
         context.close()
+
+
+def take_look(page: Any, errors: list[str], shot: Path) -> Look:
+    """Screenshot the page to `shot` and read every panel's state in the same moment."""
+    page.screenshot(path=str(shot), timeout=60_000)
+    state = page.evaluate(f"({PROBE})()")
+    image = cv2.imread(str(shot), cv2.IMREAD_COLOR)
+    assert image is not None, f"OpenCV could not read the screenshot {shot}"
+    panels = {}
+    for panel_id, p in state["panels"].items():
+        x, y, w, h = p["box"]
+        panels[panel_id] = PanelLook(
+            np.asarray(image[y + HEADER_PX : y + h, x : x + w]),
+            p["text"],
+            p["errors"]
+            if p["errors"] is not None
+            else ["no settings tree (the panel did not start)"],
+            p["logs"],
+        )
+    assert state["store"], "the app's panel-state store was not found (another Lichtblick?)"
+    return Look(panels, state["text"], list(errors), shot)
+
+
+def alerts(page: Any) -> list[str]:
+    """Return the lines of the Alerts tab (one click)."""
+    page.get_by_test_id("alerts-left").click(timeout=ACT_TIMEOUT_MS, force=True)
+    page.wait_for_timeout(500)
+    text = str(page.get_by_test_id("sidebar-left").inner_text(timeout=ACT_TIMEOUT_MS))
+    return [line.strip() for line in text.splitlines() if line.strip()]
