@@ -18,6 +18,10 @@ from typing import Any
 
 PLAY, PAUSE = 0, 1
 REQUEST, STATE = 0x03, 0x05  # PlaybackControlRequest (client), PlaybackState (server)
+# Messages held unread: the server time broadcast to every client (tens a second) piles up
+# between two requests, and a full queue would stop the connection reading (and answering
+# the server's pings, which then closes it).
+QUEUE = 1 << 16
 
 
 def _request(command: int, request_id: str) -> bytes:
@@ -61,9 +65,10 @@ def remote(url: str) -> Iterator[Remote]:
     from websockets.sync.client import connect
     from websockets.typing import Subprotocol
 
-    # Unbounded: the server time it broadcasts piles up between two requests, and a full
-    # queue would stop the connection reading (and answering the server's pings).
     with connect(
-        url, subprotocols=[Subprotocol("foxglove.websocket.v1")], ping_interval=None, max_queue=None
+        url,
+        subprotocols=[Subprotocol("foxglove.websocket.v1")],
+        ping_interval=None,
+        max_queue=QUEUE,
     ) as ws:
         yield Remote(ws)
