@@ -184,9 +184,7 @@ def take_look(page: Any, errors: list[str], shot: Path) -> Look:
         panels[panel_id] = PanelLook(
             np.asarray(image[y + HEADER_PX : y + h, x : x + w]),
             p["text"],
-            p["errors"]
-            if p["errors"] is not None
-            else ["no settings tree (the panel did not start)"],
+            p["errors"] or [],  # None: a panel without settings (the Table panel)
             p["logs"],
         )
     assert state["store"], "the app's panel-state store was not found (another Lichtblick?)"

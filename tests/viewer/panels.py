@@ -5,7 +5,8 @@ panel) and, where the layout draws points on it, the points (saturated colours, 
 bare KITTI camera image hardly has: the caller passes the bare image's own share as the
 reference); a 3D panel its points (colours off its background and grid); a Plot
 panel lines (coloured pixels across the chart, right of its legend); the Log panel our
-events; a Raw Messages panel a message. Every panel: no error in its settings tree. A
+events; a Raw Messages panel a message; a Table panel its columns. Every panel: no error
+in its settings tree. A
 panel type without a check here is itself a problem, so a new panel is never passed unseen.
 """
 
@@ -96,6 +97,9 @@ def _plot(p: PanelLook, config: dict[str, Any]) -> list[str]:
 def _text(p: PanelLook, panel_type: str) -> list[str]:
     if panel_type == "RosOut":
         return [] if "[mcapfuse.anomaly]" in p.text else [f"no event: {p.text[:200]!r}"]
+    if panel_type == "Table":  # its header row: the columns, tab-separated
+        shown = "\t" in p.text and WAITING not in p.text
+        return [] if shown else [f"no table: {p.text[:200]!r}"]
     return [] if MESSAGE_HEADER.search(p.text) else [f"no message: {p.text[:200]!r}"]
 
 
@@ -113,7 +117,7 @@ def panel_problems(p: PanelLook, panel_id: str, config: dict[str, Any], bare: fl
         out += _three_d(p, config)
     elif panel_type == "Plot":
         out += _plot(p, config)
-    elif panel_type in ("RosOut", "RawMessages"):
+    elif panel_type in ("RosOut", "RawMessages", "Table"):
         out += _text(p, panel_type)
     else:
         out.append(f"no check for panel type {panel_type} (add one to tests/viewer/panels.py)")

@@ -81,7 +81,8 @@ def test_a_plot_needs_a_line_right_of_its_legend() -> None:
     [
         ("RosOut!a", "anomaly events\nSearch filter", "no event"),
         ("RawMessages!a", "/fusion/c/metrics\nNo message", "no message"),
-        ("Table!a", "", "no check for panel type Table"),
+        ("Table!a", "objects\nWaiting for next message…", "no table"),
+        ("Indicator!a", "", "no check for panel type Indicator"),
     ],
 )
 def test_text_panels_and_unknown_types(panel_id: str, text: str, expected: str) -> None:
@@ -99,3 +100,5 @@ def test_text_panels_showing_their_data_pass() -> None:
     assert panel_problems(_panel(page, event), "RosOut!a", {}, 0.0) == []
     message = "mcapfuse.FusionMetrics @ 1316995200.000000000 sec\ncoverage_pct 14.29"
     assert panel_problems(_panel(page, message), "RawMessages!a", {}, 0.0) == []
+    table = "objects\n\tid\tlabel\tpoints_in_box\n0\t3\tCar\t412"  # as Lichtblick 66adecb
+    assert panel_problems(_panel(page, table), "Table!a", {}, 0.0) == []
