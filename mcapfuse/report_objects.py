@@ -15,7 +15,6 @@ __all__ = [
     "FewPoints",
     "ObjectTable",
     "format_objects",
-    "object_rows",
     "object_table",
 ]
 
@@ -43,23 +42,6 @@ class ObjectTable(TypedDict):
     min_points: int
     objects: int  # distinct ids seen
     few_points: list[FewPoints]  # fewest points first
-
-
-def object_rows(message: dict[str, Any]) -> dict[str, Any]:
-    """Return an ObjectMetrics message's fields (`report.message_fields`) with its
-    objects as plain dicts."""
-    out = dict(message)
-    out["objects"] = [
-        {
-            "id": o.id,
-            "label": o.label,
-            "points_in_box": o.points_in_box,
-            "points_in_camera": o.points_in_camera,
-            "distance_m": o.distance_m,
-        }
-        for o in message["objects"]
-    ]
-    return out
 
 
 def object_table(rows: Sequence[dict[str, Any]]) -> ObjectTable | None:

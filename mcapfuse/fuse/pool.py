@@ -85,21 +85,20 @@ class _SharedResult:
 
 
 def _fuse_shared(
-    task: FrameTask, payload: SharedPayload, scan: PointCloud
+    task: FrameTask, payload: SharedPayload, scans: tuple[PointCloud, ...]
 ) -> FrameResult | _SharedResult | str:
-    """In a worker: fill in a task's image bytes and `scan`'s points (both sent empty)
-    from shared memory, fuse, and put the serialised messages back there when they fit."""
-    data, cloud = take(payload)
-    scan = replace(scan, data=cloud)
-    result = _fuse_or_skip(
-        replace(
-            task,
-            image=replace(task.image, data=data),
-            xyz=scan.xyz,
-            intensity=scan.field("intensity"),
-            ring=scan.field("ring"),
+    """In a worker: fill in a task's image bytes and the points of its `scans` (all sent
+    empty) from shared memory, fuse, and put the serialised messages back there when they
+    fit."""
+    data, clouds = take(payload)
+    lidars = []
+    for lidar, scan, cloud in zip(task.scans, scans, clouds, strict=True):
+        full = replace(scan, data=cloud)
+        lidars.append(
+            replace(lidar, xyz=full.xyz, intensity=full.field("intensity"), ring=full.field("ring"))
         )
-    )
+    image = replace(task.image, data=data)
+    result = _fuse_or_skip(replace(task, image=image, scans=tuple(lidars)))
     if isinstance(result, str):
         return result
     lengths = give_back(payload, [result.overlay, result.depth, result.panel, result.points])
@@ -141,20 +140,25 @@ class FramePool(Generic[TagT]):
             self.pool.shutdown(wait=True, cancel_futures=True)
         self.slots.close()
 
-    def submit(self, tag: TagT, task: FrameTask, scan: PointCloud) -> None:
-        """Start fusing `task`, whose points are those of `scan` (sent through shared
-        memory when there is room for them and the image's bytes)."""
+    def submit(self, tag: TagT, task: FrameTask, scans: tuple[PointCloud, ...]) -> None:
+        """Start fusing `task`, whose points are those of `scans` (one per LiDAR scan of
+        the task, sent through shared memory when there is room for them and the image's
+        bytes)."""
         job: Future[Any] | FrameResult | str  # Future of what _fuse_shared or _fuse_or_skip return
         slot = None
         if self.pool is None:
             job = _fuse_or_skip(task)
-        elif (shared := self.slots.put(task.image.data, scan.data)) is not None:
+        elif (shared := self.slots.put(task.image.data, *(s.data for s in scans))) is not None:
             slot, payload = shared
-            bare = replace(
-                task, image=replace(task.image, data=b""), xyz=_NO_POINTS, intensity=None, ring=None
+            bare_scans = tuple(
+                replace(lidar, xyz=_NO_POINTS, intensity=None, ring=None) for lidar in task.scans
             )
-            no_points = np.zeros((0, scan.data.shape[1]), np.float32)
-            job = self.pool.submit(_fuse_shared, bare, payload, replace(scan, data=no_points))
+            bare = replace(task, image=replace(task.image, data=b""), scans=bare_scans)
+            empty = tuple(
+                replace(s, data=np.zeros((0, s.data.shape[1]), np.float32), times_ns=None)
+                for s in scans
+            )
+            job = self.pool.submit(_fuse_shared, bare, payload, empty)
         else:  # no shared memory to spare: through the pool's pipe
             job = self.pool.submit(_fuse_or_skip, task)
         self.inflight.append((tag, job, slot))
