@@ -95,6 +95,7 @@ def _convert_options(args: argparse.Namespace) -> ConvertOptions:
         image_format=args.image_format,
         jpeg_quality=args.jpeg_quality,
         force=args.force,
+        point_times=args.point_times,
     )
 
 
@@ -347,6 +348,12 @@ def _add_conversion(p: _Container) -> None:
         help="png keeps the files' bytes; jpeg re-encodes (smaller, faster to fuse)",
     )
     _add_jpeg_quality(p, 90)
+    p.add_argument(
+        "--point-times",
+        action="store_true",
+        help="give raw drives' scans a per-point 'time' field (Velodyne's float32 s from the "
+        "stamp) from the spin's start and end files, for fuse --deskew (4 bytes a point)",
+    )
 
 
 def _add_cluster(p: _Container) -> None:
@@ -490,6 +497,7 @@ def _add_fleet(sub: Any, common: argparse.ArgumentParser) -> None:
     _add_fused_output(f)
     _add_window(f)
     _add_rendering(f)
+    _add_deskew(f)
     _add_anomaly(f)
     f.set_defaults(run=_cmd_fleet_fuse)
 
@@ -516,13 +524,15 @@ def _add_fleet(sub: Any, common: argparse.ArgumentParser) -> None:
 def _add_discovery(
     p: _Container,
     *,
-    lidar: str = "the point cloud topic (default: found)",
+    lidar: str = "a point cloud topic to fuse (repeat; default: every one)",
     camera: str = "an image topic (repeat)",
     calibration: bool = True,
+    lidars: bool = True,
 ) -> None:
-    """Add the options that choose the recording's channels (fuse, degrade, fleet fuse)."""
+    """Add the options that choose the recording's channels (fuse, degrade, fleet fuse);
+    `lidars`: --lidar may be repeated (fuse), else it names one LiDAR (degrade)."""
     g = p.add_argument_group("channels")
-    g.add_argument("--lidar", metavar="TOPIC", help=lidar)
+    g.add_argument("--lidar", metavar="TOPIC", action="append" if lidars else "store", help=lidar)
     g.add_argument("--camera", metavar="TOPIC", action="append", help=camera)
     if calibration:
         g.add_argument("--calibration", metavar="TOPIC", help="the calibration topic")
@@ -532,6 +542,18 @@ def _add_discovery(
         default=50.0,
         metavar="MS",
         help="pair an image with the nearest scan within this (default 50)",
+    )
+
+
+def _add_deskew(p: _Container) -> None:
+    """Add --deskew, motion compensation through /tf (fuse, fleet fuse)."""
+    p.add_argument(
+        "--deskew",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="move each point to where it was at the image's stamp through the /tf ego "
+        "motion: auto (default) where the scans have per-point times, on (also scans "
+        "without them, moved as one), off; without ego motion on /tf nothing moves",
     )
 
 
@@ -653,7 +675,7 @@ def _fuse_options(args: argparse.Namespace) -> FuseOptions:
     from .fusion.frame import RenderOptions
 
     return FuseOptions(
-        lidar=args.lidar,
+        lidars=tuple(args.lidar) if args.lidar else None,
         cameras=tuple(args.camera) if args.camera else None,
         calibration=args.calibration,
         max_sync_ms=args.max_sync_ms,
@@ -681,6 +703,7 @@ def _fuse_options(args: argparse.Namespace) -> FuseOptions:
         start=args.start,
         end=args.end,
         topics=args.topics or None,
+        deskew=args.deskew,
     )
 
 
@@ -713,6 +736,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_fused_output(f)
     _add_window(f)
     _add_rendering(f)
+    _add_deskew(f)
     _add_anomaly(f)
     f.add_argument("--layout", type=location, metavar="JSON", help="also write a layout for -o")
     f.add_argument(
@@ -760,6 +784,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_discovery(
         g,
         lidar="the point cloud topic (default: the only one)",
+        lidars=False,
         camera="an image topic to degrade (repeat; default all; the first is the frame clock)",
         calibration=False,
     )

@@ -20,6 +20,7 @@ import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
@@ -44,6 +45,7 @@ from .kitti import (
 )
 from .kitti.labels import ObjectLabel
 from .kitti.oxts import OxtsPacket
+from .kitti.timestamps import sweep_times_s
 from .recording import build
 from .recording.writer import COMPRESSIONS, Compression, McapOutput, check_output
 from .storage import Location, location
@@ -87,7 +89,14 @@ def calibration_topic(cam: str) -> str:
 
 @dataclass(frozen=True, kw_only=True)
 class ConvertOptions:
-    """Options of `mcapfuse convert`; `frames` is (start, stop) of KITTI frame numbers."""
+    """Options of `mcapfuse convert`; `frames` is (start, stop) of KITTI frame numbers.
+
+    `point_times`: a raw drive's scans get a float32 `time` field from its Velodyne
+    spins (mcapfuse.kitti.timestamps.sweep_times_s), for `fuse --deskew`. Off by
+    default: 4 more bytes a point, and KITTI stamps its images ~10 ms after the trigger
+    that took them (image_02: 10.5 ms, image_00: 16.6 ms on drive 0001), an offset that
+    moving the points to the image's stamp would add back.
+    """
 
     format: KittiFormat | None = None
     sequence: str | None = None
@@ -98,6 +107,7 @@ class ConvertOptions:
     jpeg_quality: int = 90
     force: bool = False
     threads: int = 4
+    point_times: bool = False
 
     def __post_init__(self) -> None:
         """Refuse a bad value (UsageError naming the option) before any file is opened."""
@@ -115,6 +125,7 @@ class ConvertOptions:
                     )
         check_choice("--compression", self.compression, COMPRESSIONS)
         check_flag("--force", self.force)
+        check_flag("--point-times", self.point_times)
         check_choice("--image-format", self.image_format, IMAGE_FORMATS)
         check_int("--jpeg-quality", self.jpeg_quality, 1, 100)
         check_int("threads", self.threads, 1)
@@ -160,7 +171,7 @@ class _CameraData:
 @dataclass(frozen=True)
 class _FrameData:
     index: int
-    velodyne: tuple[int, bytes] | None
+    velodyne: tuple[int, bytes, tuple[str, ...]] | None  # time, packed points, fields
     cameras: list[_CameraData]
     oxts: tuple[int, OxtsPacket] | None
 
@@ -173,7 +184,13 @@ def _read_bytes(path: Path) -> bytes:
 
 
 def _load_frame(
-    src: KittiSource, frame: int, cameras: tuple[str, ...], image_format: ImageFormat, quality: int
+    src: KittiSource,
+    frame: int,
+    cameras: tuple[str, ...],
+    image_format: ImageFormat,
+    quality: int,
+    *,
+    point_times: bool = False,
 ) -> _FrameData:
     velodyne = None
     if src.velodyne is not None and frame in src.velodyne.files:
@@ -183,7 +200,16 @@ def _load_frame(
             raise KittiFormatError(
                 f"{path} has {len(data)} bytes, not a multiple of 16 (float32 x, y, z, reflectance)"
             )
-        velodyne = (src.velodyne.times_ns[frame], data)
+        stamp = src.velodyne.times_ns[frame]
+        fields: tuple[str, ...] = build.XYZI_FIELDS
+        if point_times and frame in src.sweeps:
+            # Each point's time in the Velodyne driver's convention (float32 s from the
+            # stamp): 4 bytes a point that any reader of `time` fields understands.
+            points = np.frombuffer(data, np.float32).reshape(-1, 4)
+            times = sweep_times_s(points[:, :3], *src.sweeps[frame], stamp)
+            data = np.column_stack([points, times]).astype(np.float32).tobytes()
+            fields = (*fields, "time")
+        velodyne = (stamp, data, fields)
     images = []
     for cam in cameras:
         stream = src.cameras[cam]
@@ -315,6 +341,8 @@ def _scene_update(time_ns: int, labels: list[ObjectLabel], T_velo_cam0: FloatArr
                 timestamp=build.timestamp(time_ns),
                 frame_id=LIDAR_FRAME,
                 id=ident,
+                # The class, for the boxes fuse draws in each camera (recording/decode/boxes.py).
+                metadata=[KeyValuePair(key="label", value=label.type)],
                 cubes=[
                     CubePrimitive(
                         pose=Pose(
@@ -375,7 +403,7 @@ def _frame_messages(
     src: KittiSource, data: _FrameData, origin: OxtsPacket | None
 ) -> list[tuple[int, str, Any]]:
     out: list[tuple[int, str, Any]] = []
-    times = [t for t, _ in filter(None, [data.velodyne, data.oxts])] + [
+    times = [x[0] for x in filter(None, [data.velodyne, data.oxts])] + [
         c.time_ns for c in data.cameras
     ]
     t0 = min(times)
@@ -391,8 +419,8 @@ def _frame_messages(
         transforms.insert(0, transform_from_matrix(pose, WORLD_FRAME, CAMERA_FRAMES["00"], t0))
     out.append((t0, TF_TOPIC, build.frame_transforms(transforms)))
     if data.velodyne is not None:
-        t, raw = data.velodyne
-        out.append((t, LIDAR_TOPIC, build.point_cloud(t, LIDAR_FRAME, raw)))
+        t, raw, fields = data.velodyne
+        out.append((t, LIDAR_TOPIC, build.point_cloud(t, LIDAR_FRAME, raw, fields)))
     calib = src.calib_for(data.index)
     for cam in data.cameras:
         frame_id = CAMERA_FRAMES[cam.cam]
@@ -475,7 +503,14 @@ def convert(
     counts = summary.messages
 
     def load(frame: int) -> _FrameData:
-        return _load_frame(src, frame, cameras, options.image_format, options.jpeg_quality)
+        return _load_frame(
+            src,
+            frame,
+            cameras,
+            options.image_format,
+            options.jpeg_quality,
+            point_times=options.point_times,
+        )
 
     with McapOutput(
         out,

@@ -21,6 +21,7 @@ from .types import CameraModel, FloatArray, Transform
 __all__ = [
     "Projection",
     "TransformTree",
+    "camera_pixels",
     "homogeneous",
     "matrix_from_transform",
     "project_points",
@@ -114,6 +115,15 @@ def _slerp(q0: FloatArray, q1: FloatArray, a: float) -> FloatArray:
     return np.asarray(q, dtype=np.float64)
 
 
+def _same_pose(a: Transform, b: Transform) -> bool:
+    """Return whether two transforms are the same pose, to 1e-9 (m, quaternion units)."""
+    qa, qb = (q / np.linalg.norm(q) for q in (a.rotation, b.rotation))
+    return bool(
+        np.allclose(a.translation, b.translation, rtol=0, atol=1e-9)
+        and abs(abs(float(np.dot(qa, qb))) - 1.0) < 1e-12
+    )
+
+
 class TransformTree:
     """Buffer static and timestamped transforms and look up T_target_source at a time.
 
@@ -127,6 +137,9 @@ class TransformTree:
         self._times: dict[tuple[str, str], list[int]] = defaultdict(list)
         self._samples: dict[tuple[str, str], list[Transform]] = defaultdict(list)
         self._neighbours: dict[str, set[str]] = defaultdict(set)
+        self._parent: dict[str, str] = {}
+        # Timestamped edges with two samples that differ (see moving_frame).
+        self._varies: set[tuple[str, str]] = set()
         self._max_history = max_history
 
     @property
@@ -141,8 +154,12 @@ class TransformTree:
         self._neighbours[tf.child_frame_id].add(tf.parent_frame_id)
         if tf.static:
             self._static[key] = matrix_from_transform(tf)
+            self._parent[tf.child_frame_id] = tf.parent_frame_id
             return
+        self._parent[tf.child_frame_id] = tf.parent_frame_id
         times, samples = self._times[key], self._samples[key]
+        if samples and key not in self._varies and not _same_pose(samples[0], tf):
+            self._varies.add(key)
         i = bisect.bisect_right(times, tf.timestamp_ns)
         if i > 0 and times[i - 1] == tf.timestamp_ns:
             samples[i - 1] = tf
@@ -152,7 +169,9 @@ class TransformTree:
         if len(times) > self._max_history:
             del times[0], samples[0]
 
-    def _edge(self, parent: str, child: str, time_ns: int) -> FloatArray | None:
+    def _edge(
+        self, parent: str, child: str, time_ns: int, extrapolate_ns: int = 0
+    ) -> FloatArray | None:
         key = (parent, child)
         if key in self._static:
             return self._static[key]
@@ -161,6 +180,13 @@ class TransformTree:
             return None
         samples = self._samples[key]
         i = bisect.bisect_left(times, time_ns)
+        if len(times) > 1 and extrapolate_ns > 0:
+            # Beyond an end, continue the nearest interval's motion for up to
+            # extrapolate_ns (slerp's geodesic continues past 0 and 1), then hold.
+            if i == 0 and times[0] - time_ns <= extrapolate_ns:
+                i = 1
+            elif i == len(times) and time_ns - times[-1] <= extrapolate_ns:
+                i = len(times) - 1
         if i == 0:
             return matrix_from_transform(samples[0])
         if i == len(times):
@@ -195,9 +221,29 @@ class TransformTree:
         """Return whether a chain of transforms links `source` to `target`."""
         return source == target or self._path(source, target) is not None
 
-    def lookup(self, target: str, source: str, time_ns: int) -> FloatArray:
+    def moving_frame(self, source: str) -> str | None:
+        """Return the root of `source`'s chain of parents when that chain moves, else None.
+
+        The root (the world, map, odom: the frame with no parent) is the fixed frame of
+        motion compensation; the chain moves when one of its timestamped edges holds two
+        samples that differ (KITTI's conversions repeat the static extrinsics on /tf at
+        every frame: repeated, they move nothing).
+        """
+        frame, seen, moves = source, {source}, False
+        while (parent := self._parent.get(frame)) is not None and parent not in seen:
+            moves = moves or (parent, frame) in self._varies
+            seen.add(parent)
+            frame = parent
+        return frame if moves else None
+
+    def lookup(
+        self, target: str, source: str, time_ns: int, *, extrapolate_ns: int = 0
+    ) -> FloatArray:
         """Return T_target_source at `time_ns`.
 
+        Outside a dynamic edge's samples the nearest is held, or with `extrapolate_ns`
+        the motion of the last (first) interval is continued for up to that long (a
+        scan's last points come 50 ms after its stamp, before the next 10 Hz pose).
         Raises CalibrationError naming both frames and the frames known when no chain
         of transforms connects them.
         """
@@ -212,9 +258,9 @@ class TransformTree:
             )
         T = np.eye(4)
         for a, b in itertools.pairwise(path):
-            step = self._edge(b, a, time_ns)  # pose of a in b: T_b_a
+            step = self._edge(b, a, time_ns, extrapolate_ns)  # pose of a in b: T_b_a
             if step is None:
-                backward = self._edge(a, b, time_ns)
+                backward = self._edge(a, b, time_ns, extrapolate_ns)
                 assert backward is not None
                 step = np.linalg.inv(backward)
             T = step @ T
@@ -270,18 +316,38 @@ def project_points(
             R[1, 0] * xf + R[1, 1] * yf + R[1, 2] * zf + t[1],
             zc[front],
         )
-        if lens is not None:
-            in_field: npt.NDArray[np.bool_] | bool
-            u, v, in_field = _distorted_pixels(cam, camera.K, lens)
-        else:
-            P = camera.P if np.any(camera.P) else np.hstack([camera.K, np.zeros((3, 1))])
-            w = P[2, 0] * cam[0] + P[2, 1] * cam[1] + P[2, 2] * cam[2] + P[2, 3]
-            u = (P[0, 0] * cam[0] + P[0, 1] * cam[1] + P[0, 2] * cam[2] + P[0, 3]) / w
-            v = (P[1, 0] * cam[0] + P[1, 1] * cam[1] + P[1, 2] * cam[2] + P[1, 3]) / w
-            in_field = True
+        u, v, in_field = _pixels(cam, camera, lens)
         inside = in_field & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
     uv_in = np.stack([u[inside], v[inside]], axis=1)
     return Projection(index=front[inside], uv=uv_in, depth_m=cam[2][inside], front=front)
+
+
+def camera_pixels(
+    xyz_cam: npt.ArrayLike, camera: CameraModel
+) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """Return the (N, 2) pixels of (N, 3) camera-frame points with Z > 0, as
+    `project_points` computes them, and which lie in the lens's valid field (wherever
+    they land in the image plane). Raises CalibrationError as `project_points` does."""
+    pts = np.asarray(xyz_cam, dtype=np.float64).reshape(-1, 3)
+    cam = (pts[:, 0], pts[:, 1], pts[:, 2])
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        u, v, in_field = _pixels(cam, camera, lens_for(camera))
+    return np.stack([u, v], axis=1), np.broadcast_to(in_field, u.shape).copy()
+
+
+def _pixels(
+    cam: tuple[FloatArray, FloatArray, FloatArray], camera: CameraModel, lens: Lens | None
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_] | bool]:
+    """Return the pixels (u, v) of camera-frame points (X, Y, Z > 0) and which lie in the
+    valid field: through the lens and K with distortion, else through P (K when P is
+    all zero), whose field is the whole half-space."""
+    if lens is not None:
+        return _distorted_pixels(cam, camera.K, lens)
+    P = camera.P if np.any(camera.P) else np.hstack([camera.K, np.zeros((3, 1))])
+    w = P[2, 0] * cam[0] + P[2, 1] * cam[1] + P[2, 2] * cam[2] + P[2, 3]
+    u = (P[0, 0] * cam[0] + P[0, 1] * cam[1] + P[0, 2] * cam[2] + P[0, 3]) / w
+    v = (P[1, 0] * cam[0] + P[1, 1] * cam[1] + P[1, 2] * cam[2] + P[1, 3]) / w
+    return u, v, True
 
 
 def _distorted_pixels(

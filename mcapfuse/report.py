@@ -20,6 +20,7 @@ import numpy as np
 
 from .atomic import save_figure, write_atomic
 from .errors import RecordingError
+from .report_objects import ObjectTable, format_objects, object_table
 from .storage import Location, Url, location
 from .validate import check_flag, fail
 
@@ -29,7 +30,10 @@ __all__ = [
     "CameraFrames",
     "CameraSummary",
     "CoverageTable",
+    "DriveFields",
     "FusedRecording",
+    "LidarTable",
+    "LostLidarFields",
     "Report",
     "ReportOptions",
     "Summary",
@@ -51,6 +55,7 @@ class CameraFrames:
     camera: str
     metrics: list[dict[str, Any]] = field(default_factory=list)
     anomaly: list[dict[str, Any]] = field(default_factory=list)
+    objects: list[dict[str, Any]] = field(default_factory=list)
 
 
 class CoverageTable(TypedDict):
@@ -69,6 +74,20 @@ class CoverageTable(TypedDict):
     low_coverage_frame_indices: list[int]
 
 
+class LidarTable(TypedDict):
+    """One LiDAR's share of a camera's frames fused from several: its points, those in
+    the image, its coverage (percent of its own points), and the frames it gave none."""
+
+    lidar_topic: str
+    mean_lidar_points: float
+    mean_projected_points: float
+    coverage_mean_pct: float
+    coverage_min_pct: float
+    coverage_max_pct: float
+    frames_without_points: int
+    frame_indices_without_points: list[int]
+
+
 class DriveFields(TypedDict, total=False):
     """What a model's verdicts say of the whole drive (absent when fitted on it)."""
 
@@ -76,6 +95,13 @@ class DriveFields(TypedDict, total=False):
     drive_frames: int
     drive_deviation: float
     drive_reasons: list[str]
+
+
+class LostLidarFields(TypedDict, total=False):
+    """With several LiDARs: the frames flagged because a LiDAR gave them no points
+    (absent when there are none, so a one-LiDAR file reads as before)."""
+
+    lost_lidar_frames: int
 
 
 class _AnomalyScores(TypedDict):
@@ -96,7 +122,7 @@ class _AnomalyScores(TypedDict):
 
 # (Optional keys by inheritance from total=False classes, not NotRequired: under postponed
 # annotations, TypedDict's __required_keys__ would not see NotRequired at run time.)
-class AnomalyTable(_AnomalyScores, DriveFields):
+class AnomalyTable(_AnomalyScores, DriveFields, LostLidarFields):
     """Table 3 of one camera: its frames' anomaly scores and verdicts, and the rule."""
 
 
@@ -108,10 +134,13 @@ class _CameraTables(TypedDict):
 class CameraSummary(_CameraTables, total=False):
     """Both tables of one camera; `anomaly` is None when its frames were not scored.
 
-    The fleet report adds the indices of the frames whose calibration was suspect.
+    The fleet report adds the indices of the frames whose calibration was suspect. With
+    several LiDARs, `lidars` holds one table per LiDAR (absent with one).
     """
 
     calibration_suspect_frames: list[int]
+    lidars: list[LidarTable]
+    objects: ObjectTable  # for recordings with 3D boxes (report_objects)
 
 
 # {camera: its tables}, as `mcapfuse report` prints them and --json writes them.
@@ -159,7 +188,14 @@ def _table3(rows: Sequence[dict[str, Any]]) -> AnomalyTable | None:
         "model": rows[0].get("model", ""),
         "example_anomalous_frames": sorted(int(r["frame_index"]) for r in worst),
         **_drive_fields(rows[0]),
+        **_lost_fields(rows),
     }
+
+
+def _lost_fields(rows: Sequence[dict[str, Any]]) -> LostLidarFields:
+    """Return how many frames a lost LiDAR flagged (nothing when none did)."""
+    lost = sum(1 for r in rows if r.get("lost_lidars"))
+    return {"lost_lidar_frames": lost} if lost else {}
 
 
 def _drive_fields(row: dict[str, Any]) -> DriveFields:
@@ -175,22 +211,59 @@ def _drive_fields(row: dict[str, Any]) -> DriveFields:
     }
 
 
+def _lidar_tables(rows: Sequence[dict[str, Any]]) -> list[LidarTable]:
+    """Return the table of each LiDAR the rows' contributions name (none with one LiDAR)."""
+    by_topic: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+    for r in rows:
+        for c in r.get("lidars") or ():
+            by_topic.setdefault(c["lidar_topic"], []).append((int(r["frame_index"]), c))
+    tables: list[LidarTable] = []
+    for topic, frames in by_topic.items():
+        cov = np.array([c["coverage_pct"] for _, c in frames], dtype=np.float64)
+        empty = [i for i, c in frames if int(c["n_total"]) == 0]
+        tables.append(
+            {
+                "lidar_topic": topic,
+                "mean_lidar_points": float(np.mean([c["n_total"] for _, c in frames])),
+                "mean_projected_points": float(np.mean([c["n_valid"] for _, c in frames])),
+                "coverage_mean_pct": float(cov.mean()),
+                "coverage_min_pct": float(cov.min()),
+                "coverage_max_pct": float(cov.max()),
+                "frames_without_points": len(empty),
+                "frame_indices_without_points": empty,
+            }
+        )
+    return tables
+
+
 def summarise(cameras: Sequence[CameraFrames]) -> Summary:
-    """Return {camera: {"coverage": Table 2, "anomaly": Table 3 or None}}."""
-    return {
-        c.camera: {"coverage": _table2(c.metrics), "anomaly": _table3(c.anomaly)}
-        for c in cameras
-        if c.metrics
-    }
+    """Return {camera: {"coverage": Table 2, "anomaly": Table 3 or None}} (and, with
+    several LiDARs, "lidars": a table per LiDAR; with 3D boxes, "objects"))."""
+    out: Summary = {}
+    for c in cameras:
+        if not c.metrics:
+            continue
+        tables: CameraSummary = {"coverage": _table2(c.metrics), "anomaly": _table3(c.anomaly)}
+        lidars = _lidar_tables(c.metrics)
+        if lidars:
+            tables["lidars"] = lidars
+        objects = object_table(c.objects)
+        if objects is not None:
+            tables["objects"] = objects
+        out[c.camera] = tables
+    return out
 
 
 def message_fields(msg: Any) -> dict[str, Any]:
-    """Return every field of a metrics or anomaly message (zeros included), time as ns."""
+    """Return every field of a metrics or anomaly message (zeros included), time as ns;
+    a repeated message field (FusionMetrics.lidars) as a list of such dicts."""
     out: dict[str, Any] = {}
     for f in msg.DESCRIPTOR.fields:
         value = getattr(msg, f.name)
         if f.name == "timestamp":
             out["timestamp_ns"] = value.seconds * 1_000_000_000 + value.nanos
+        elif f.is_repeated and f.message_type is not None:
+            out[f.name] = [message_fields(v) for v in value]
         else:
             out[f.name] = list(value) if f.is_repeated else value
     return out
@@ -208,7 +281,7 @@ class FusedRecording:
     labels: dict[int, dict[str, float]] = field(default_factory=dict)
 
 
-_ROW_SCHEMAS = ("mcapfuse.FusionMetrics", "mcapfuse.AnomalyScore")
+_ROW_SCHEMAS = ("mcapfuse.FusionMetrics", "mcapfuse.AnomalyScore", "mcapfuse.ObjectMetrics")
 
 
 def read_fused(path: Location | str) -> FusedRecording:
@@ -256,11 +329,11 @@ def read_fused(path: Location | str) -> FusedRecording:
                 continue
             camera = channel.topic.split("/")[2]
             cam = cams.setdefault(camera, CameraFrames(camera))
-            rows = (
-                cam.metrics
-                if schema is not None and schema.name == _ROW_SCHEMAS[0]
-                else cam.anomaly
-            )
+            name = schema.name if schema is not None else ""
+            if name == _ROW_SCHEMAS[2]:
+                cam.objects.append(message_fields(msg))  # its objects as dicts too
+                continue
+            rows = cam.metrics if name == _ROW_SCHEMAS[0] else cam.anomaly
             rows.append(message_fields(msg))
     if not cams:
         raise RecordingError(
@@ -269,6 +342,7 @@ def read_fused(path: Location | str) -> FusedRecording:
     for cam in cams.values():
         cam.metrics.sort(key=lambda r: r["frame_index"])
         cam.anomaly.sort(key=lambda r: r["frame_index"])
+        cam.objects.sort(key=lambda r: r["frame_index"])
     return FusedRecording([cams[k] for k in sorted(cams)], labels)
 
 
@@ -291,6 +365,8 @@ def _rule_text(table3: AnomalyTable) -> str:
         rule = f"a feature > {table3['deviation_threshold']:g} robust SDs from normal"
     else:
         rule = f"score > {table3['threshold']:.4f} (a fixed share)"
+    if "lost_lidar_frames" in table3:
+        rule += f", or a LiDAR that gave no points ({table3['lost_lidar_frames']} frames)"
     if "normal" in table3:
         return (
             f"{rule}, each frame from its drive's median of {table3['drive_frames']} frames; "
@@ -328,6 +404,8 @@ def format_tables(summary: Summary) -> str:
                 ]
             )
         )
+        if "lidars" in s:
+            blocks.append(_format_lidars(camera, s["lidars"]))
         a = s["anomaly"]
         if a is not None:
             blocks.append(
@@ -347,7 +425,35 @@ def format_tables(summary: Summary) -> str:
                     ]
                 )
             )
+        if "objects" in s:
+            blocks.append(format_objects(camera, s["objects"]))
     return "\n\n".join(blocks)
+
+
+def _format_lidars(camera: str, tables: Sequence[LidarTable]) -> str:
+    """Return the terminal block of the per-LiDAR tables of a camera."""
+    lines = [f"{camera}: coverage per LiDAR"]
+    for t in tables:
+        lines.append(
+            f"  {t['lidar_topic']}\n"
+            + _rows(
+                [
+                    ("mean LiDAR points", f"{t['mean_lidar_points']:,.0f}"),
+                    ("mean projected points", f"{t['mean_projected_points']:,.0f}"),
+                    ("coverage mean", f"{t['coverage_mean_pct']:.2f} %"),
+                    (
+                        "coverage min / max",
+                        f"{t['coverage_min_pct']:.2f} / {t['coverage_max_pct']:.2f} %",
+                    ),
+                    (
+                        "frames without points",
+                        f"{t['frames_without_points']}: "
+                        f"{_indices(t['frame_indices_without_points'])}",
+                    ),
+                ]
+            )
+        )
+    return "\n".join(lines)
 
 
 def _drive_rows(table3: AnomalyTable) -> list[tuple[str, str]]:
@@ -364,11 +470,16 @@ def _drive_rows(table3: AnomalyTable) -> list[tuple[str, str]]:
 
 
 def write_csv(cameras: Sequence[CameraFrames]) -> str:
-    """Return one CSV row per frame and camera: every metric, then the anomaly verdict."""
+    """Return one CSV row per frame and camera: every metric, then the anomaly verdict.
+
+    With several LiDARs each LiDAR's figures are columns "lidars[<topic>].<field>" (a
+    LiDAR missing from a frame: empty cells); there is no "lidars" column.
+    """
     metric_keys: list[str] = []
+    rows = {id(r): _flat(r) for c in cameras for r in c.metrics}
     for c in cameras:
         for r in c.metrics:
-            metric_keys.extend(k for k in r if k not in metric_keys)
+            metric_keys.extend(k for k in rows[id(r)] if k not in metric_keys)
     extra = ["score", "is_anomaly", "threshold", "feature_set"]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -377,10 +488,21 @@ def write_csv(cameras: Sequence[CameraFrames]) -> str:
         verdicts = {r["frame_index"]: r for r in c.anomaly}
         for r in c.metrics:
             v = verdicts.get(r["frame_index"], {})
+            flat = rows[id(r)]
             w.writerow(
-                [c.camera, *(r.get(k, "") for k in metric_keys), *(v.get(k, "") for k in extra)]
+                [c.camera, *(flat.get(k, "") for k in metric_keys), *(v.get(k, "") for k in extra)]
             )
     return buf.getvalue()
+
+
+def _flat(row: dict[str, Any]) -> dict[str, Any]:
+    """Return a metrics row with its LiDAR contributions as "lidars[<topic>].<field>"."""
+    out = {k: v for k, v in row.items() if k != "lidars"}
+    for c in row.get("lidars") or ():
+        for k, v in c.items():
+            if k != "lidar_topic":
+                out[f"lidars[{c['lidar_topic']}].{k}"] = v
+    return out
 
 
 def write_plot(cameras: Sequence[CameraFrames], summary: Summary, path: Location) -> None:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Calibration", "CameraModel", "Image", "PointCloud", "Transform"]
+__all__ = ["Box3D", "Boxes", "Calibration", "CameraModel", "Image", "PointCloud", "Transform"]
 
 FloatArray = npt.NDArray[np.floating[Any]]
 
@@ -25,12 +25,19 @@ class PointCloud:
     such as "intensity" follow in the recording's order. A "ring" column (a PointCloud2
     ring field's laser numbers, as float32) gives the calibration alignment its scan
     lines.
+
+    `times_ns` (N,) int64 are the points' times in ns from `timestamp_ns`, read from a
+    driver's per-point time field (mcapfuse.recording.pointtime), or None; float64 or
+    int64, never float32, whose 24 bits would lose absolute times. `time_problem` says
+    why a time field the cloud has was not read (a convention not known), else None.
     """
 
     timestamp_ns: int
     frame_id: str
     data: npt.NDArray[np.float32]
     fields: tuple[str, ...] = ("x", "y", "z", "intensity")
+    times_ns: npt.NDArray[np.int64] | None = None
+    time_problem: str | None = None
 
     @property
     def xyz(self) -> npt.NDArray[np.float32]:
@@ -117,3 +124,28 @@ class Calibration:
 
     timestamp_ns: int
     model: CameraModel
+
+
+@dataclass(frozen=True, eq=False)
+class Box3D:
+    """A labelled 3D box: the box's pose in `frame_id` and its full extent along its axes.
+
+    `pose` (4, 4) maps box coordinates (origin at the box's centre) to `frame_id`; `size`
+    (3,) metres along the box's x, y, z; `colour` (r, g, b) in [0, 1], the recording's
+    own colour for it where it gives one, else None.
+    """
+
+    id: str
+    label: str
+    frame_id: str
+    pose: FloatArray
+    size: FloatArray
+    colour: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Boxes:
+    """The boxes of one message (a SceneUpdate, a Detection3DArray) and its stamp (ns)."""
+
+    timestamp_ns: int
+    boxes: tuple[Box3D, ...]

@@ -1,16 +1,17 @@
 """The fuse pass: pairing, then frames fused by the pool, then their drift window and
 metrics messages, in log-time order.
 
-Each camera image is paired with the scan nearest its stamp (within max_sync_ms) and
-with the calibration its stamp says, whenever either was logged (mcapfuse.sync, shared
-with degrade, says which, when an image is decided and how long scans and calibrations
-are kept), then becomes a `FrameTask` fused by the worker pool (fuse.pool). Results come
-back in submission order; a camera's frame waits for the frames after it that complete
-its drift window (DRIFT_WINDOW, centred), then its metrics message is made. Everything
-goes through the engine's ordered output (mcapfuse.recording.pipeline) keyed by (log
-time, arrival sequence), released up to the oldest frame still waiting or in flight, so
-the output is in log-time order and identical for any number of workers. Memory holds a
-few frames, whatever the recording's length.
+Each camera image is paired with each LiDAR's scan nearest its stamp (within
+max_sync_ms) and with the calibration its stamp says, whenever either was logged
+(mcapfuse.sync, shared with degrade, says which, when an image is decided and how long
+scans and calibrations are kept), then becomes a `FrameTask` fused by the worker pool
+(fuse.pool). Results come back in submission order; a camera's frame waits for the
+frames after it that complete its drift window (DRIFT_WINDOW, centred), then its metrics
+message is made. Everything goes through the engine's ordered output
+(mcapfuse.recording.pipeline) keyed by (log time, arrival sequence), released up to the
+oldest frame still waiting or in flight, so the output is in log-time order and
+identical for any number of workers. Memory holds a few frames, whatever the recording's
+length.
 """
 
 from __future__ import annotations
@@ -25,11 +26,12 @@ from mcap.records import Channel, Message, Schema
 
 from ..errors import CalibrationError, RecordingError
 from ..fusion.alignment import DriftEstimate, frame_drift
-from ..fusion.frame import FrameResult, FrameTask
+from ..fusion.frame import FrameResult, FrameTask, LidarScan
+from ..fusion.motion import ScanMotion, scan_motion
 from ..geometry import TransformTree
 from ..lens import check_camera
 from ..memory import TRIM_EVERY, release_free_memory
-from ..messages import FusionMetrics
+from ..messages import FusionMetrics, LidarContribution
 from ..recording.build import timestamp
 from ..recording.discover import Discovery
 from ..recording.pipeline import (
@@ -44,8 +46,9 @@ from ..recording.sink import Sink
 from ..recording.window import TimeWindow
 from ..report import message_fields
 from ..sync import LAG_LIMIT_NS, Decision, Pairing
-from ..types import Calibration, CameraModel, Image, PointCloud
+from ..types import Boxes, Calibration, CameraModel, Image, PointCloud
 from .contract import OUTPUT_TYPES, default_workers, output_topics
+from .objects import BoxHistory, object_metrics
 from .pool import FramePool
 from .results import CameraSummary, FusedFrame, FuseOptions, Unscored
 from .scoring import load_checked, score_anomalies
@@ -71,9 +74,27 @@ class _PendingImage:
     log_time_ns: int
 
 
+def _lidar_scan(
+    topic: str, cloud: PointCloud, T: Any, offset_ns: int, motion: ScanMotion | None
+) -> LidarScan:
+    """Return a scan of LiDAR `topic` for a frame task, T its extrinsic to the camera,
+    motion how it moves to the image's stamp (or None)."""
+    return LidarScan(
+        topic=topic,
+        xyz=np.asarray(cloud.xyz, dtype=np.float32),  # a view; pickling copies it
+        intensity=cloud.field("intensity"),
+        T_cam_lidar=T,
+        sync_offset_ms=offset_ns / 1e6,
+        ring=cloud.field("ring"),
+        frame_id=cloud.frame_id,
+        motion=motion,
+    )
+
+
 def needed_topics(disc: Discovery) -> list[str]:
-    """Return the topics the pass itself reads: LiDAR, images, calibrations, transforms."""
-    topics = {disc.lidar_topic, *disc.transform_topics}
+    """Return the topics the pass itself reads: LiDARs, images, calibrations, transforms,
+    boxes."""
+    topics = {*disc.lidar_topics, *disc.transform_topics, *disc.box_topics}
     topics |= {c.image_topic for c in disc.cameras}
     topics |= {c.topic for c in disc.channels if c.kind == "calibration"}
     return sorted(topics)
@@ -106,8 +127,9 @@ class FusePass:
         self.max_sync_ns = int(options.max_sync_ms * 1e6)
         self.tree = TransformTree()
         # Calibrations paired as (model, the topic it came on).
+        self.lidar_topics = disc.lidar_topics
         self.pairing: Pairing[_PendingImage, PointCloud, tuple[CameraModel, str]] = Pairing(
-            self.max_sync_ns
+            self.max_sync_ns, self.lidar_topics
         )
         self.out: OrderedOutput[tuple[int, ...]] = OrderedOutput(writer)
         self.seq = 0
@@ -143,7 +165,10 @@ class FusePass:
         self.scan_count = 0
         self.bad_messages: dict[str, int] = {}
         self.bad_reasons: dict[str, str] = {}
+        # Why a LiDAR's scans were not (all) motion-compensated, once per topic.
+        self.deskew_notes: dict[str, str] = {}
         self.frames: FramePool[_PendingImage] = FramePool(options.workers or default_workers())
+        self.boxes = BoxHistory(disc.box_topics, self.max_sync_ns)
 
     def close(self) -> None:
         """Stop the workers and remove the shared memory (see FramePool.close)."""
@@ -170,8 +195,8 @@ class FusePass:
 
     def decoded_topics(self) -> set[str]:
         """Return the topics whose messages `feed` wants decoded."""
-        return {self.disc.lidar_topic, *self.image_topics, *self.disc.transform_topics} | (
-            self.calib_topics
+        return {*self.lidar_topics, *self.image_topics, *self.disc.transform_topics} | (
+            self.calib_topics | set(self.disc.box_topics)
         )
 
     def feed(self, schema: Schema | None, channel: Channel, message: Message, decoded: Any) -> None:
@@ -180,12 +205,14 @@ class FusePass:
         self._decided(self.pairing.advance(message.log_time))
         if self.copy_messages and self._kept(topic, message.log_time):
             self.out.push(self._next_key(message.log_time), Copied.of(schema, channel, message))
-        if topic == self.disc.lidar_topic:
+        if topic in self.lidar_topics:
             cloud = self._decoded(channel, decoded)
             if isinstance(cloud, PointCloud):
                 if self.window is None or message.log_time in self.window:
                     self.scan_count += 1
-                self._decided(self.pairing.add_scan(cloud, cloud.timestamp_ns, message.log_time))
+                self._decided(
+                    self.pairing.add_scan(cloud, cloud.timestamp_ns, message.log_time, topic)
+                )
         elif topic in self.image_topics:
             cam = self.image_topics[topic]
             index = self.frame_counter[cam.name]
@@ -204,6 +231,10 @@ class FusePass:
         elif topic in self.disc.transform_topics:
             for tf in self._decoded(channel, decoded) or []:
                 self.tree.add(tf)
+        elif topic in self.boxes.held:
+            boxes = self._decoded(channel, decoded)
+            if isinstance(boxes, Boxes):
+                self.boxes.add(topic, boxes)
         elif topic in self.calib_topics:
             calib = self._decoded(channel, decoded)
             if isinstance(calib, Calibration):
@@ -232,57 +263,110 @@ class FusePass:
         """Submit the images just paired; count the others."""
         for d in decisions:
             p = d.image
-            offset_ms = None if d.offset_ns is None else d.offset_ns / 1e6
-            if d.scan is not None:
-                assert offset_ms is not None
-                self._submit(p, d.scan, offset_ms, d.calibration)
+            if d.reason == "":
+                self._submit(p, d)
                 continue
             s = self.summary[p.camera]
             if d.reason == Pairing.CLOCK:
                 s.clock_off += 1
                 continue
             s.unpaired += 1
-            if offset_ms is not None and (
-                s.nearest_unpaired_ms is None or abs(offset_ms) < abs(s.nearest_unpaired_ms)
-            ):
-                s.nearest_unpaired_ms = offset_ms
+            for offset_ns in d.offsets_ns:
+                offset_ms = None if offset_ns is None else offset_ns / 1e6
+                if offset_ms is not None and (
+                    s.nearest_unpaired_ms is None or abs(offset_ms) < abs(s.nearest_unpaired_ms)
+                ):
+                    s.nearest_unpaired_ms = offset_ms
 
     def _submit(
-        self,
-        p: _PendingImage,
-        scan: PointCloud,
-        offset_ms: float,
-        calibration: tuple[CameraModel, str] | None,
+        self, p: _PendingImage, d: Decision[_PendingImage, PointCloud, tuple[CameraModel, str]]
     ) -> None:
-        """Fuse an image paired with `scan` and `calibration` (its model and topic)."""
-        if calibration is None:
+        """Fuse an image with the scans it is paired with and its calibration (its model
+        and topic). With several LiDARs, one without a scan or a transform is left out
+        of the frame (counted per camera); the frame is skipped when none is left."""
+        if d.calibration is None:
             self._skip(p.camera, p.frame_index, self._no_calibration(p))
             return
-        model, calibration_topic = calibration
+        model, calibration_topic = d.calibration
         # A camera being fused with a calibration it cannot be projected with is an error
         # (exit 2), not a frame skipped: every frame of it would be wrong or missing.
         check_camera(model, calibration_topic)
         camera_frame = p.image.frame_id or model.frame_id
-        try:
-            T = self.tree.lookup(camera_frame, scan.frame_id, p.image.timestamp_ns)
-        except CalibrationError as err:  # e.g. the first /tf arrives after the first image
-            self._skip(p.camera, p.frame_index, str(err))
+        scans: list[LidarScan] = []
+        clouds: list[PointCloud] = []
+        missed: list[tuple[str, str]] = []
+        for topic, cloud, offset_ns in zip(self.lidar_topics, d.scans, d.offsets_ns, strict=True):
+            if cloud is None:
+                missed.append((topic, f"no scan within {self.options.max_sync_ms:g} ms"))
+                continue
+            assert offset_ns is not None
+            try:
+                T = self.tree.lookup(camera_frame, cloud.frame_id, p.image.timestamp_ns)
+            except CalibrationError as err:  # e.g. the first /tf arrives after the first image
+                missed.append((topic, str(err)))
+                continue
+            motion = self._motion(topic, cloud, p.image.timestamp_ns)
+            scans.append(_lidar_scan(topic, cloud, T, offset_ns, motion))
+            clouds.append(cloud)
+        if not scans:
+            self._skip(p.camera, p.frame_index, "; ".join(reason for _, reason in missed))
             return
+        for topic, reason in missed:
+            self.summary[p.camera].lidar_missed(topic, reason)
         task = FrameTask(
             camera=p.camera,
             frame_index=p.frame_index,
             image=p.image,
-            xyz=np.asarray(scan.xyz, dtype=np.float32),  # a view; pickling copies it
-            intensity=scan.field("intensity"),
-            ring=scan.field("ring"),
-            T_cam_lidar=T,
+            scans=tuple(scans),
             model=model,
-            sync_offset_ms=offset_ms,
             options=self.options.render,
+            lidar_topics=self.lidar_topics if len(self.lidar_topics) > 1 else (),
+            boxes=(
+                self.boxes.for_image(p.image.timestamp_ns, clouds[0].frame_id, self.tree)
+                if self.boxes.topics
+                else None
+            ),
         )
-        self.frames.submit(p, task, scan)
+        self.frames.submit(p, task, tuple(clouds))
         while self.frames.full():
             self._collect(block=True, one=True)
+
+    def _motion(self, topic: str, scan: PointCloud, image_ns: int) -> ScanMotion | None:
+        """Return how `scan` moves to the image's stamp (options.deskew), or None.
+
+        auto: where the scan has per-point times and /tf a moving frame; on: also a
+        scan without times, moved as one; off: never. What stops it is noted once
+        per LiDAR topic (deskew_notes).
+        """
+        mode = self.options.deskew
+        if mode == "off":
+            return None
+        times = scan.times_ns
+        if scan.time_problem is not None:
+            self._deskew_note(topic, f"{scan.time_problem}; its scans are not de-skewed")
+        if times is None and mode == "auto":
+            return None
+        fixed = self.tree.moving_frame(scan.frame_id)
+        if fixed is None:
+            if mode == "on":
+                self._deskew_note(
+                    topic,
+                    f"no ego motion: no frame moves relative to '{scan.frame_id}' on /tf "
+                    "(a timestamped transform with two samples or more); nothing moved",
+                )
+            return None
+        if times is None:
+            self._deskew_note(
+                topic, "no per-point times: each scan moved as one from its stamp to the image's"
+            )
+        try:
+            return scan_motion(self.tree, scan.frame_id, fixed, scan.timestamp_ns, image_ns, times)
+        except CalibrationError as err:
+            self._deskew_note(topic, f"not de-skewed: {err}")
+            return None
+
+    def _deskew_note(self, topic: str, note: str) -> None:
+        self.deskew_notes.setdefault(topic, note)
 
     def _no_calibration(self, p: _PendingImage) -> str:
         cam = next(c for c in self.disc.cameras if c.name == p.camera)
@@ -355,7 +439,7 @@ class FusePass:
             timestamp=stamp,
             frame_index=r.frame_index,
             camera_topic=self.summary[r.camera].image_topic,
-            lidar_topic=self.disc.lidar_topic,
+            lidar_topic=self.disc.lidar_label,
             sync_offset_ms=r.sync_offset_ms,
             coverage_delta_pct=delta,
             edge_alignment=float(r.alignment[0, centre]),
@@ -369,17 +453,38 @@ class FusePass:
             image_edge_fraction=r.evidence.edge_fraction,
             alignment_scan_lines=r.evidence.scan_lines,
             alignment_line_fraction=r.evidence.line_fraction,
+            deskew_applied=r.motion.applied,
+            deskew_max_correction_m=r.motion.max_correction_m,
+            deskew_sweep_ms=r.motion.sweep_ms,
             **asdict(r.metrics),
             **asdict(r.lidar),
             **asdict(r.quality),
+            lidars=[LidarContribution(**asdict(c)) for c in r.contributions],
         )
-        views = {"overlay": r.overlay, "depth": r.depth, "panel": r.panel, "points": r.points}
+        views = {
+            "overlay": r.overlay,
+            "depth": r.depth,
+            "panel": r.panel,
+            "points": r.points,
+            "colored_points": r.colored_points,
+        }
         t, seq = p.key
         out: list[Serialised | Built] = [
             Serialised(topics[kind], OUTPUT_TYPES[kind], views[kind], t)
             for kind in self.options.render.views
         ]
         out.append(Built(topics["metrics"], metrics, t))
+        if r.objects is not None:
+            out.append(Serialised(topics["boxes"], OUTPUT_TYPES["boxes"], r.boxes, t))
+            objects = object_metrics(
+                r.timestamp_ns,
+                r.frame_index,
+                self.summary[r.camera].image_topic,
+                self.disc.lidar_label,
+                ", ".join(self.disc.box_topics),
+                r.objects,
+            )
+            out.append(Built(topics["objects"], objects, t))
         self.fused[r.camera].append(FusedFrame(p.key, message_fields(metrics)))
         for i, item in enumerate(out):
             # Keys just after the image's own: fixed at arrival, whatever the workers do.

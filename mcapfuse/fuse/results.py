@@ -9,6 +9,7 @@ from typing import Any
 from ..anomaly import DEFAULT_CONTAMINATION, DEFAULT_DEVIATION, FEATURE_SETS
 from ..errors import UsageError
 from ..fusion.frame import RenderOptions
+from ..fusion.motion import DESKEW_MODES
 from ..recording.window import check_time
 from ..recording.writer import COMPRESSIONS, Compression
 from ..storage import Location, Url
@@ -30,7 +31,7 @@ __all__ = ["CameraSummary", "FuseOptions", "FuseSummary", "FusedFrame", "Unscore
 class FuseOptions:
     """Options of `mcapfuse fuse`."""
 
-    lidar: str | None = None
+    lidars: tuple[str, ...] | None = None
     cameras: tuple[str, ...] | None = None
     calibration: str | None = None
     max_sync_ms: float = 50.0
@@ -52,10 +53,11 @@ class FuseOptions:
     # The input topics the full copy keeps (None: all); the fused ones are chosen by
     # lidar and cameras, whether they are kept or not.
     topics: tuple[str, ...] | None = None
+    deskew: str = "auto"
 
     def __post_init__(self) -> None:
         """Refuse a bad value (UsageError naming the option) before any file is opened."""
-        check_text("--lidar", self.lidar)
+        check_topics("--lidar (lidars)", self.lidars)
         check_text("--calibration", self.calibration)
         check_topics("--camera (cameras)", self.cameras)
         check_positive("--max-sync-ms", self.max_sync_ms)
@@ -65,6 +67,7 @@ class FuseOptions:
         check_choice("--compression", self.compression, COMPRESSIONS)
         check_flag("--force", self.force)
         check_choice("--features", self.features, FEATURE_SETS)
+        check_choice("--deskew", self.deskew, DESKEW_MODES)
         check_anomaly(seed=self.seed, contamination=self.contamination, deviation=self.deviation)
         if self.model is not None and not isinstance(self.model, str | os.PathLike | Url):
             fail("--model", "None or the path of a model file", self.model)
@@ -94,6 +97,15 @@ class CameraSummary:
     clock_off: int = 0  # images stamped after they were logged (by more than max_sync)
     skip_reasons: list[str] = field(default_factory=list)
     anomalies: int = 0
+    # With several LiDARs: the frames fused without a LiDAR, by topic, and why (the
+    # first reason of each: no scan within max_sync, no transform to the camera).
+    lidar_missing: dict[str, int] = field(default_factory=dict)
+    lidar_reasons: dict[str, str] = field(default_factory=dict)
+
+    def lidar_missed(self, topic: str, reason: str) -> None:
+        """Count a frame fused without LiDAR `topic`, for `reason`."""
+        self.lidar_missing[topic] = self.lidar_missing.get(topic, 0) + 1
+        self.lidar_reasons.setdefault(topic, reason)
 
 
 @dataclass
@@ -126,7 +138,7 @@ class FuseSummary:
     """
 
     output: Location
-    lidar_topic: str
+    lidar_topics: tuple[str, ...]
     cameras: dict[str, CameraSummary]
     scans: int = 0
     tables: dict[str, Any] = field(default_factory=dict)

@@ -7,7 +7,7 @@ output of a parallel run equals that of `--workers 1`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -17,7 +17,7 @@ from ..errors import RecordingError, UsageError
 from ..geometry import Projection, project_points
 from ..imaging import decode_image
 from ..messages import timestamp
-from ..types import CameraModel, FloatArray, Image
+from ..types import Box3D, CameraModel, FloatArray, Image
 from ..validate import (
     check_choice,
     check_int,
@@ -36,6 +36,7 @@ from .alignment import (
     scan_lines,
 )
 from .annotations import points_annotation_bytes
+from .colored import colored_points_bytes
 from .colour import (
     COLORMAPS,
     DEFAULT_FAR_M,
@@ -47,6 +48,14 @@ from .colour import (
     depth_limits,
 )
 from .colourbar import draw_colour_bar
+from .lidars import (
+    LidarContribution,
+    LidarScan,
+    contributions,
+    union_points,
+    union_projection,
+    union_quality,
+)
 from .metrics import (
     FrameMetrics,
     ImageQuality,
@@ -54,8 +63,9 @@ from .metrics import (
     count_nonfinite,
     frame_metrics,
     image_quality,
-    lidar_quality,
 )
+from .motion import MotionResult, apply_motion
+from .objects import BoxCount, draw_objects
 from .render import (
     encode_jpeg,
     label_panel,
@@ -70,21 +80,28 @@ __all__ = [
     "VIEWS",
     "FrameResult",
     "FrameTask",
+    "LidarContribution",
+    "LidarScan",
     "RenderOptions",
     "fuse_frame",
     "parse_views",
 ]
 
 #: The views a fused frame can hold (`fuse --views`), each a channel `/fusion/C/<view>`:
-#: JPEG images of the overlay, the depth view and the three-panel view, and the points
-#: as foxglove.ImageAnnotations.
-VIEWS = ("overlay", "depth", "panel", "points")
+#: JPEG images of the overlay, the depth view and the three-panel view, the points
+#: as foxglove.ImageAnnotations, and the points the camera sees in its colours as a
+#: foxglove.PointCloud (fusion.colored).
+VIEWS = ("overlay", "depth", "panel", "points", "colored_points")
 #: How far beyond the image (degrees of rotation) depth edges are looked for: the largest
 #: rotation the alignment tries (4 steps of 0.5 degrees) and a scan-line neighbour's
 #: largest gap (1 degree, `depth_discontinuities`), and half a degree to spare.
 ALIGNMENT_MARGIN_DEG = 3.5
 #: The views written by default. The panel repeats the camera, depth and overlay views
 #: (which a layout shows side by side) at 2.6x their size: bench/size.py measures it.
+#: The coloured points are 16 bytes a point the camera sees (drive 0052: 16,300 a frame,
+#: 260 KB, 192 KB in the zstd chunks, +8.6 % on the fused file): by default they would
+#: take the fused file past the size target (1.25x its input; 1.24x without them, 1.35x
+#: with), so they are written when named (or with `all`, and by the demo).
 DEFAULT_VIEWS = ("overlay", "depth", "points")
 
 
@@ -175,23 +192,30 @@ class RenderOptions:
 
 @dataclass(frozen=True, eq=False)
 class FrameTask:
-    """Everything a worker needs to fuse one camera image with one scan.
+    """Everything a worker needs to fuse one camera image with the LiDARs' scans.
 
-    xyz (N, 3) float32 points in the LiDAR frame, intensity (N,) or None, ring (N,) the
-    points' laser numbers (a PointCloud2 "ring" field) or None; T_cam_lidar 4x4 at the
-    image's time.
+    `scans` are those paired with the image (at least one), in the order of
+    `lidar_topics`, every LiDAR of the pass; with more than one LiDAR the result holds a
+    `LidarContribution` of each of them, paired or not (an empty `lidar_topics` is one
+    LiDAR: no contributions). boxes: the 3D boxes paired with the image, in the first
+    scan's frame, or None when the recording has none (fusion.objects). A scan's motion,
+    when set, moves its points to the image's stamp first (mcapfuse.fusion.motion), so
+    that its T_cam_lidar projects them.
     """
 
     camera: str
     frame_index: int
     image: Image
-    xyz: npt.NDArray[np.float32]
-    intensity: npt.NDArray[np.float32] | None
-    T_cam_lidar: FloatArray
+    scans: tuple[LidarScan, ...]
     model: CameraModel
-    sync_offset_ms: float
     options: RenderOptions
-    ring: npt.NDArray[np.float32] | None = None
+    lidar_topics: tuple[str, ...] = ()
+    boxes: tuple[Box3D, ...] | None = None
+
+    @property
+    def sync_offset_ms(self) -> float:
+        """Return the largest offset in size of the scans (the first of equal sizes)."""
+        return max((s.sync_offset_ms for s in self.scans), key=abs)
 
 
 @dataclass(frozen=True, eq=False)
@@ -214,6 +238,15 @@ class FrameResult:
     sync_offset_ms: float
     alignment: FloatArray  # (3, 2k+1) edge-alignment scores of rotated extrinsics
     evidence: AlignmentEvidence  # what those scores rest on
+    # One per LiDAR of the pass, with several (see FrameTask); empty with one.
+    contributions: tuple[LidarContribution, ...] = ()
+    # foxglove.PointCloud of the coloured points (empty unless the view is asked for).
+    colored_points: bytes = b""
+    # foxglove.ImageAnnotations of the boxes in view, and their counts (the task's
+    # boxes None: empty, and None).
+    boxes: bytes = b""
+    objects: tuple[BoxCount, ...] | None = None
+    motion: MotionResult = field(default_factory=MotionResult)  # what motion compensation did
 
 
 def metric_lines(frame_index: int, m: FrameMetrics, sync_offset_ms: float) -> list[str]:
@@ -229,11 +262,15 @@ def metric_lines(frame_index: int, m: FrameMetrics, sync_offset_ms: float) -> li
 
 
 def fuse_frame(task: FrameTask) -> FrameResult:
-    """Decode the image, project the scan, draw the views and measure the frame.
+    """Decode the image, move each scan (its motion), project it through its own
+    extrinsic, draw the views of all their points (one depth scale) and measure the frame
+    (over the union of the points, and per LiDAR with several).
 
-    Raises RecordingError when the image does not decode or its size differs from the
-    calibration's.
+    Raises ValueError for a task without scans, RecordingError when the image does not
+    decode or its size differs from the calibration's.
     """
+    scans, motion = _moved(task.scans)
+    task = replace(task, scans=scans)
     image = decode_image(task.image)
     height, width = image.shape[:2]
     model = task.model
@@ -245,7 +282,10 @@ def fuse_frame(task: FrameTask) -> FrameResult:
     if not (model.width and model.height):
         model = replace(model, width=width, height=height)
     o = task.options
-    proj = project_points(task.xyz, task.T_cam_lidar, model)
+    if not task.scans:
+        raise ValueError(f"camera {task.camera} frame {task.frame_index}: no scan to fuse")
+    projections = [project_points(s.xyz, s.T_cam_lidar, model) for s in task.scans]
+    proj = union_projection(projections, [len(s.xyz) for s in task.scans])
     colours = depth_colours(
         proj.depth_m,
         near_m=o.near_m,
@@ -254,8 +294,17 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         scale=o.depth_scale,
         norm=o.depth_norm,
     )
-    metrics = frame_metrics(len(task.xyz), proj, n_nonfinite=count_nonfinite(task.xyz))
+    nonfinite = [count_nonfinite(s.xyz) for s in task.scans]
+    n_total = sum(len(s.xyz) for s in task.scans)
+    metrics = frame_metrics(n_total, proj, n_nonfinite=sum(nonfinite))
     stamp = timestamp(task.image.timestamp_ns)
+    # Coloured points and boxes are in the first scan's frame, every LiDAR's points too.
+    first = task.scans[0]
+    wanted = "colored_points" in o.views or task.boxes is not None
+    xyz = union_points(task.scans) if wanted else first.xyz
+    colored = b""
+    if "colored_points" in o.views:  # before the views are drawn: the image as decoded
+        colored = colored_points_bytes(task.image.timestamp_ns, first.frame_id, xyz, proj, image)
 
     def jpeg(view: npt.NDArray[np.uint8] | None) -> bytes:
         if view is None:
@@ -268,7 +317,10 @@ def fuse_frame(task: FrameTask) -> FrameResult:
 
     views = _draw(image, proj, colours, o)
     overlay, depth = jpeg(views.overlay), jpeg(views.depth)
-    alignment, evidence = _alignment(image, task, model, proj)
+    # Scan lines are a sensor's own: the alignment is of the LiDAR with the most points
+    # in the image (the first of equals), whose edges weigh most in the overlay.
+    best = max(range(len(projections)), key=lambda i: len(projections[i].index))
+    alignment, evidence = _alignment(image, task.scans[best], model, projections[best])
     if views.panel is not None:  # labelled once its lower thirds are encoded
         label_panel(views.panel, metric_lines(task.frame_index, metrics, task.sync_offset_ms))
     points = b""
@@ -280,6 +332,11 @@ def fuse_frame(task: FrameTask) -> FrameResult:
             max_points=o.annotation_points,
             thickness=o.annotation_thickness,
         )
+    boxes, objects = b"", None
+    if task.boxes is not None:
+        boxes, objects = draw_objects(
+            task.image.timestamp_ns, xyz, proj, task.boxes, first.T_cam_lidar, model
+        )
     return FrameResult(
         camera=task.camera,
         frame_index=task.frame_index,
@@ -289,12 +346,33 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         panel=jpeg(views.panel),
         points=points,
         metrics=metrics,
-        lidar=lidar_quality(task.xyz, task.intensity),
+        lidar=union_quality(task.scans),
         quality=image_quality(image),
         sync_offset_ms=task.sync_offset_ms,
         alignment=alignment,
         evidence=evidence,
+        contributions=contributions(task.lidar_topics, task.scans, projections, nonfinite),
+        colored_points=colored,
+        boxes=boxes,
+        objects=objects,
+        motion=motion,
     )
+
+
+def _moved(scans: tuple[LidarScan, ...]) -> tuple[tuple[LidarScan, ...], MotionResult]:
+    """Return the scans with each one's motion applied, and what was done: applied when
+    any was moved, the largest correction and the longest sweep of those moved."""
+    if all(s.motion is None for s in scans):
+        return scans, MotionResult()
+    moved, largest, sweep = [], 0.0, 0.0
+    for s in scans:
+        if s.motion is None:
+            moved.append(s)
+            continue
+        xyz, largest_m = apply_motion(s.xyz, s.motion)
+        moved.append(replace(s, xyz=xyz, motion=None))
+        largest, sweep = max(largest, largest_m), max(sweep, s.motion.sweep_ms)
+    return tuple(moved), MotionResult(True, largest, sweep)
 
 
 @dataclass(frozen=True)
@@ -347,7 +425,7 @@ def _draw(
 
 
 def _alignment(
-    image: npt.NDArray[np.uint8], task: FrameTask, model: CameraModel, proj: Projection
+    image: npt.NDArray[np.uint8], scan: LidarScan, model: CameraModel, proj: Projection
 ) -> tuple[FloatArray, AlignmentEvidence]:
     """Score the recorded extrinsic and small rotations of it (Levinson and Thrun 2013).
 
@@ -355,15 +433,15 @@ def _alignment(
     only among the points that land in the image widened by ALIGNMENT_MARGIN_DEG (about
     a third of a KITTI scan): farther ones no rotation tried brings into view, and the
     scan-line neighbours of those it can are within the margin too. The scan lines are
-    the task's `ring` numbers, else found from those points' elevations (`scan_lines`),
+    the scan's `ring` numbers, else found from those points' elevations (`scan_lines`),
     whatever order the points are stored in.
     """
     # Of the points in front of the camera (proj.front): the others are nowhere near.
     near = proj.front[
-        points_near_view(task.xyz[proj.front], task.T_cam_lidar, model, ALIGNMENT_MARGIN_DEG)
+        points_near_view(scan.xyz[proj.front], scan.T_cam_lidar, model, ALIGNMENT_MARGIN_DEG)
     ]
-    pts = task.xyz[near]
-    lines = scan_lines(pts, ring=None if task.ring is None else task.ring[near])
+    pts = scan.xyz[near]
+    lines = scan_lines(pts, ring=None if scan.ring is None else scan.ring[near])
     weights = depth_discontinuities(pts, lines=lines)
     edges = weights > 0
     edge = edge_map(image, scale=EDGE_SCALE)
@@ -376,5 +454,5 @@ def _alignment(
         scan_lines=lines.count,
         line_fraction=lines.on_line_fraction,
     )
-    scores = perturbation_scores(edge, pts[edges], weights[edges], task.T_cam_lidar, model)
+    scores = perturbation_scores(edge, pts[edges], weights[edges], scan.T_cam_lidar, model)
     return scores, evidence
