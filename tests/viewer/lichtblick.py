@@ -25,6 +25,7 @@ import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +56,13 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def rfc3339(ns: int) -> str:
+    """Return `ns` (since the epoch, UTC) as RFC 3339 with nanoseconds."""
+    seconds, frac = divmod(ns, 1_000_000_000)
+    day = datetime.fromtimestamp(seconds, UTC).strftime("%Y-%m-%dT%H:%M:%S")
+    return f"{day}.{frac:09d}Z"
+
+
 @dataclass
 class Site:
     """The app at `base`, and `data` (a folder) served under `base`/data/."""
@@ -69,10 +77,15 @@ class Site:
         (self.data / name).write_text(json.dumps(layout), encoding="utf-8")
         return self.url(name)
 
-    def file_view(self, files: list[str], layout: str) -> str:
-        """Return the app URL opening `files` (names under data/, merged) with a layout."""
+    def file_view(self, files: list[str], layout: str, at_ns: int | None = None) -> str:
+        """Return the app URL opening `files` (names under data/, merged) with a layout,
+        at the time `at_ns` (ns since the epoch; the viewer reads RFC 3339 in `time=`)
+        or at the files' start."""
         urls = ",".join(self.url(f) for f in files)
-        return self._app({"ds": "remote-file", "ds.url": urls, "layoutUrl": self.url(layout)})
+        query = {"ds": "remote-file", "ds.url": urls, "layoutUrl": self.url(layout)}
+        if at_ns is not None:
+            query["time"] = rfc3339(at_ns)
+        return self._app(query)
 
     def live_view(self, ws_url: str, layout: str) -> str:
         """Return the app URL connecting to a Foxglove WebSocket server."""

@@ -39,6 +39,11 @@ def off_scene_share(pixels: Pixels, grid_rgb: tuple[int, int, int]) -> float:
     """Return the share of pixels further than 40 (RGB units) from every blend of the
     panel's background (its most common colour) with its grid's colour: what the 3D panel
     draws besides its empty scene (the grid's lines are blended into the background)."""
+    return float(off_scene_mask(pixels, grid_rgb).mean())
+
+
+def off_scene_mask(pixels: Pixels, grid_rgb: tuple[int, int, int]) -> npt.NDArray[np.bool_]:
+    """Return the (H, W) mask of the pixels off_scene_share counts."""
     flat = pixels.reshape(-1, 3)
     colours, counts = np.unique(flat, axis=0, return_counts=True)
     bg = colours[np.argmax(counts)][::-1].astype(float)  # BGR -> RGB
@@ -46,7 +51,8 @@ def off_scene_share(pixels: Pixels, grid_rgb: tuple[int, int, int]) -> float:
     rgb = flat[:, ::-1].astype(float)
     t = np.clip(((rgb - bg) @ d) / float(d @ d), 0.0, 1.0)
     nearest = bg + t[:, None] * d
-    return float((np.linalg.norm(rgb - nearest, axis=1) > 40).mean())
+    off: npt.NDArray[np.bool_] = np.linalg.norm(rgb - nearest, axis=1) > 40
+    return off.reshape(pixels.shape[:2])
 
 
 def coloured_columns(pixels: Pixels) -> int:
@@ -57,12 +63,14 @@ def coloured_columns(pixels: Pixels) -> int:
 
 
 def shows_points(config: dict[str, Any]) -> bool:
-    """Whether an Image panel's config draws points: our annotations, a point cloud the
-    viewer projects, or one of our images of points (depth view, overlay)."""
+    """Whether an Image panel's config draws points: our annotations (other than the boxes'
+    thin lines, test_fusion_views.py checks those), a point cloud the viewer projects, or
+    one of our images of points (depth view, overlay)."""
     mode = config.get("imageMode", {})
     projected = any(t.get("visible") for t in config.get("topics", {}).values())
     ours = mode.get("imageTopic", "").endswith(("/depth", "/overlay"))
-    return bool(mode.get("annotations")) or projected or ours
+    annotated = any(not t.endswith("/boxes") for t in mode.get("annotations", {}))
+    return annotated or projected or ours
 
 
 def _image(p: PanelLook, config: dict[str, Any], bare: float) -> list[str]:
