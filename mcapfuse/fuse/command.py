@@ -203,7 +203,7 @@ def _warn_about(path: Location, fuser: FusePass, options: FuseOptions) -> None:
         warn(f"{path}: {n} malformed messages on {topic} left out ({fuser.bad_reasons[topic]})")
     for line in fuser.boxes.warnings():
         warn(f"{path}: {line}")
-    for topic, note in fuser.deskew_notes.items():
+    for topic, note in fuser.deskew.notes.items():
         warn(f"{path}: {topic}: {note}")
     for c in fuser.summary.values():
         if c.unpaired:

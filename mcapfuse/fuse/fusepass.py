@@ -27,7 +27,7 @@ from mcap.records import Channel, Message, Schema
 from ..errors import CalibrationError, RecordingError
 from ..fusion.alignment import DriftEstimate, frame_drift
 from ..fusion.frame import FrameResult, FrameTask, LidarScan
-from ..fusion.motion import ScanMotion, scan_motion
+from ..fusion.motion import ScanMotion
 from ..geometry import TransformTree
 from ..lens import check_camera
 from ..memory import TRIM_EVERY, release_free_memory
@@ -48,6 +48,7 @@ from ..report import message_fields
 from ..sync import LAG_LIMIT_NS, Decision, Pairing
 from ..types import Boxes, Calibration, CameraModel, Image, PointCloud
 from .contract import OUTPUT_TYPES, default_workers, output_topics
+from .deskew import Deskew
 from .objects import BoxHistory, object_metrics
 from .pool import FramePool
 from .results import CameraSummary, FusedFrame, FuseOptions, Unscored
@@ -165,8 +166,7 @@ class FusePass:
         self.scan_count = 0
         self.bad_messages: dict[str, int] = {}
         self.bad_reasons: dict[str, str] = {}
-        # Why a LiDAR's scans were not (all) motion-compensated, once per topic.
-        self.deskew_notes: dict[str, str] = {}
+        self.deskew = Deskew(options.deskew, self.tree)
         self.frames: FramePool[_PendingImage] = FramePool(options.workers or default_workers())
         self.boxes = BoxHistory(disc.box_topics, self.max_sync_ns)
 
@@ -305,7 +305,7 @@ class FusePass:
             except CalibrationError as err:  # e.g. the first /tf arrives after the first image
                 missed.append((topic, str(err)))
                 continue
-            motion = self._motion(topic, cloud, p.image.timestamp_ns)
+            motion = self.deskew.motion(topic, cloud, p.image.timestamp_ns)
             scans.append(_lidar_scan(topic, cloud, T, offset_ns, motion))
             clouds.append(cloud)
         if not scans:
@@ -330,43 +330,6 @@ class FusePass:
         self.frames.submit(p, task, tuple(clouds))
         while self.frames.full():
             self._collect(block=True, one=True)
-
-    def _motion(self, topic: str, scan: PointCloud, image_ns: int) -> ScanMotion | None:
-        """Return how `scan` moves to the image's stamp (options.deskew), or None.
-
-        auto: where the scan has per-point times and /tf a moving frame; on: also a
-        scan without times, moved as one; off: never. What stops it is noted once
-        per LiDAR topic (deskew_notes).
-        """
-        mode = self.options.deskew
-        if mode == "off":
-            return None
-        times = scan.times_ns
-        if scan.time_problem is not None:
-            self._deskew_note(topic, f"{scan.time_problem}; its scans are not de-skewed")
-        if times is None and mode == "auto":
-            return None
-        fixed = self.tree.moving_frame(scan.frame_id)
-        if fixed is None:
-            if mode == "on":
-                self._deskew_note(
-                    topic,
-                    f"no ego motion: no frame moves relative to '{scan.frame_id}' on /tf "
-                    "(a timestamped transform with two samples or more); nothing moved",
-                )
-            return None
-        if times is None:
-            self._deskew_note(
-                topic, "no per-point times: each scan moved as one from its stamp to the image's"
-            )
-        try:
-            return scan_motion(self.tree, scan.frame_id, fixed, scan.timestamp_ns, image_ns, times)
-        except CalibrationError as err:
-            self._deskew_note(topic, f"not de-skewed: {err}")
-            return None
-
-    def _deskew_note(self, topic: str, note: str) -> None:
-        self.deskew_notes.setdefault(topic, note)
 
     def _no_calibration(self, p: _PendingImage) -> str:
         cam = next(c for c in self.disc.cameras if c.name == p.camera)
