@@ -6,10 +6,12 @@ from __future__ import annotations
 import json
 import struct
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from mcap.records import Schema
+from mcap.summary import Summary
 
 from mcapfuse.live import Playback, PlaybackStatus, PlaybackSummary, protocol
 from mcapfuse.live.playback import Wake, play_pass
@@ -130,3 +132,77 @@ def test_a_seek_during_a_pass_reads_again_from_where_it_went(tmp_path: Path) -> 
     # Each reading starts with its time: the jump back is a seek to the viewer.
     assert [(t - T0) // STEP for kind, t in live.sent if kind == "time"] == times
     assert summary.messages == 8 and playback.status is PlaybackStatus.ENDED
+
+
+def test_playback_loop_moves_the_times_sent_on_and_a_seek_brings_them_back() -> None:
+    clock = Clock()
+    p = Playback(T0, speed=2.0, clock=clock)
+    p.play()
+    p.loop(10 * STEP, STEP)  # a pass of 9 steps and one more
+    assert p.offset_ns == 10 * STEP and p.sought() == (1, T0 - STEP)
+    clock.now += 0.5  # at speed 2: one second of the recording
+    assert p.state().time_ns == T0 - STEP + 10**9 + 10 * STEP  # the clock the viewer sees
+    p.loop(10 * STEP, STEP)
+    assert p.offset_ns == 20 * STEP
+    assert p.due_in(T0) == pytest.approx(STEP / 1e9 / 2.0)  # the lead, at speed 2
+    p.seek(T0 + 3 * STEP)  # a client's seek: to a time of the recording
+    assert p.offset_ns == 0 and p.state().time_ns == T0 + 3 * STEP
+
+
+def _summary_of(tmp_path: Path, write: Callable[[McapOutput], None]) -> Summary:
+    from mcapfuse.recording.read import open_binary, read_summary
+
+    path = tmp_path / "r.mcap"
+    with McapOutput(path) as out:
+        write(out)
+    with open_binary(path) as f:
+        return read_summary(f, path)
+
+
+def test_restamp_moves_every_set_stamp_and_leaves_zero_and_other_channels(
+    tmp_path: Path,
+) -> None:
+    from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+    from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+
+    from mcapfuse.live.restamp import restamp_for
+
+    notes = ImageAnnotations()
+    notes.points.add().timestamp.FromNanoseconds(1_900_000_000)  # 1.9 s
+    notes.points.add()  # no stamp set: stays unset
+    notes.circles.add().timestamp.FromNanoseconds(0)  # 0: "always", stays 0
+    notes.texts.add().timestamp.FromNanoseconds(5)
+
+    def write(out: McapOutput) -> None:
+        out.write("/notes", notes, T0)
+        out.write("/v", Vector3(x=1.0), T0)
+
+    summary = _summary_of(tmp_path, write)
+    restamp, why = restamp_for(summary)
+    assert restamp is not None and why == ""
+    ids = {c.topic: cid for cid, c in summary.channels.items()}
+    moved = ImageAnnotations.FromString(
+        restamp.shift(ids["/notes"], notes.SerializeToString(), 300_000_000)
+    )
+    # By hand: 1.9 s + 0.3 s = 2 s + 200_000_000 ns (the nanoseconds carry into seconds).
+    stamp = moved.points[0].timestamp
+    assert (stamp.seconds, stamp.nanos) == (2, 200_000_000)
+    assert not moved.points[1].HasField("timestamp")
+    assert moved.circles[0].timestamp.ToNanoseconds() == 0
+    assert moved.texts[0].timestamp.ToNanoseconds() == 300_000_005
+    vector = Vector3(x=1.0).SerializeToString()
+    assert restamp.shift(ids["/v"], vector, 300_000_000) is vector  # no stamp in it
+
+
+def test_restamp_refuses_a_recording_with_a_channel_in_another_encoding(tmp_path: Path) -> None:
+    from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+
+    from mcapfuse.live.restamp import restamp_for
+
+    schema = Schema(id=1, name="counter", encoding="jsonschema", data=b'{"type": "object"}')
+
+    def write(out: McapOutput) -> None:
+        out.write("/notes", ImageAnnotations(), T0)
+        out.write_raw("/counter", "json", schema, b'{"frame": 1}', T0, T0)
+
+    assert restamp_for(_summary_of(tmp_path, write)) == (None, "/counter (json)")

@@ -746,3 +746,83 @@ def test_loop_tells_a_controlling_client_each_restart_is_a_seek(recording: Path)
             last = f.time_ns
     seeks = [f for f in frames if f.did_seek]
     assert all(f.status == PLAYING and f.request_id == "" for f in seeks)
+
+
+def _protobuf_recording(tmp_path: Path) -> Path:
+    """FRAMES frames STEP apart, all in protobuf: metrics, points annotations (their stamps
+    nested in repeated points), and transforms, one of them static (stamped 0)."""
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+
+    path = tmp_path / "proto.mcap"
+    with McapOutput(path) as out:
+        for i in range(FRAMES):
+            t = T0 + i * STEP
+            out.write(
+                "/fusion/cam/metrics", FusionMetrics(timestamp=timestamp(t), frame_index=i), t
+            )
+            notes = ImageAnnotations()
+            notes.points.add().timestamp.CopyFrom(timestamp(t))
+            out.write("/fusion/cam/points", notes, t)
+            tf = FrameTransforms()
+            tf.transforms.add(parent_frame_id="base", child_frame_id="velo")  # static: 0
+            tf.transforms.add(parent_frame_id="world", child_frame_id="base").timestamp.CopyFrom(
+                timestamp(t)
+            )
+            out.write("/tf", tf, t)
+    return path
+
+
+def _ns(stamp: Any) -> int:
+    return int(stamp.seconds) * 1_000_000_000 + int(stamp.nanos)
+
+
+@pytest.mark.parametrize(
+    ("backend", "subprotocol"), [("auto", "foxglove.websocket.v1"), ("sdk", "foxglove.sdk.v1")]
+)
+def test_loop_plays_each_pass_later_on_one_clock(
+    tmp_path: Path, backend: str, subprotocol: str
+) -> None:
+    # A recording all in protobuf loops on one clock: each pass one period later (its span
+    # and one more interval of its busiest channel: FRAMES steps), the stamps inside the
+    # messages moved with it, so the viewer never sees time go back (Lichtblick's live
+    # Plot draws a line back to the start on a seek) and still pairs image, annotations
+    # and transforms by stamp.
+    run = _start_serve(
+        _protobuf_recording(tmp_path), protocol=backend, rate=20.0, loop=True, settle_s=0.05
+    )
+    try:
+        session = asyncio.run(_client(run.url, subprotocol, want=3 * 3 * FRAMES))
+    finally:
+        run.stop.set()
+        run.thread.join(TIMEOUT)
+    assert len(session.infos) == 1
+    stamps, seeks = _viewer_clock(session)
+    assert seeks == []
+    if backend == "auto":  # foxglove-sdk sends the time apart from the data (sdk.py)
+        assert stamps == [t for _, t, _ in session.messages]
+    period = FRAMES * STEP
+    sent = {
+        topic: [(t, msg) for topic_, t, msg in session.messages if topic_ == topic]
+        for topic in ("/fusion/cam/metrics", "/fusion/cam/points", "/tf")
+    }
+    expected = [T0 + p * period + i * STEP for p in range(3) for i in range(FRAMES)]
+    metrics = sent["/fusion/cam/metrics"]
+    assert [t for t, _ in metrics] == expected
+    assert [_ns(m.timestamp) for _, m in metrics] == expected
+    assert [m.frame_index for _, m in metrics] == list(range(FRAMES)) * 3
+    assert [_ns(m.points[0].timestamp) for _, m in sent["/fusion/cam/points"]] == expected
+    tfs = sent["/tf"]
+    assert [t for t, _ in tfs] == expected
+    assert [_ns(m.transforms[1].timestamp) for _, m in tfs] == expected
+    assert {_ns(m.transforms[0].timestamp) for _, m in tfs} == {0}  # static stays static
+
+
+def test_loop_of_a_recording_with_json_warns_it_restarts_with_a_seek(
+    recording: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    run = _start_serve(recording, rate=20.0, loop=True, settle_s=0.05)
+    run.stop.set()
+    run.thread.join(TIMEOUT)
+    err = capfd.readouterr().err
+    assert "mcapfuse: warning: --loop: /counter (json)" in err, err

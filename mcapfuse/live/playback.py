@@ -10,7 +10,8 @@ Where the playback is and how fast it goes is a `Playback`: a small state machin
 before each message. The server has the playbackControl capability: a client's
 PlaybackControlRequest drives the same machine from the server's thread (`control`),
 and a seek makes the playing thread send the state in force at the new time
-(mcapfuse/live/state.py), stamped with that time, before it goes on from there.
+(mcapfuse/live/state.py), stamped with that time, before it goes on from there. A
+loop's next pass is played later on the same clock (`Playback.loop`, see `serve`).
 """
 
 from __future__ import annotations
@@ -26,11 +27,14 @@ from pathlib import Path
 from typing import BinaryIO, Protocol
 
 from mcap.records import Channel, Message, Schema
+from mcap.summary import Summary
 
+from ..console import warn
 from ..errors import RecordingError
 from ..recording.read import messages_in_order, open_binary, read_summary, resolve_input
 from ..validate import check_choice, check_flag, check_int, check_positive, fail, is_number
 from .protocol import ChannelSpec, PlaybackRequest, PlaybackState, schema_fields
+from .restamp import Restamp, restamp_for
 from .server import PROTOCOLS, LiveServer, Valid
 from .state import SeekState
 
@@ -48,6 +52,7 @@ __all__ = [
 
 _POLL_S = 0.1  # how often waits look at the stop flag and the playback's state (and let Ctrl-C in)
 _SPEEDS = (0.01, 100.0)  # the speeds a client may ask for, as foxglove-sdk's example player
+_DEFAULT_LEAD_NS = 100_000_000
 
 
 class PlaybackStatus(enum.Enum):
@@ -94,6 +99,7 @@ class Playback:
         self._seeks = 0
         self._sought_ns = start_ns  # where the last seek went: where reading starts again
         self._cuts = 0  # pauses and seeks: what was due before one is no longer
+        self._offset_ns = 0  # how much later than the recording's the times sent are (loop)
 
     @property
     def status(self) -> PlaybackStatus:
@@ -102,6 +108,12 @@ class Playback:
     @property
     def speed(self) -> float:
         return self._speed
+
+    @property
+    def offset_ns(self) -> int:
+        """How much later than their recording time the messages of this pass are sent
+        (ns): 0 until `loop`, and again after a seek."""
+        return self._offset_ns
 
     def position_ns(self) -> int:
         """Return the recording time (ns) the playback is at now."""
@@ -141,13 +153,25 @@ class Playback:
         """Move to recording time `time_ns` (ns), keeping the state (see `sought`).
 
         `cut=False` for the playing thread's own jump back at the end of a pass, which
-        leaves what it sent before valid.
+        leaves what it sent before valid. The times sent are the recording's again.
         """
         with self._lock:
             self._anchor_ns, self._anchor_s = time_ns, self._clock()
             self._sought_ns = time_ns
             self._seeks += 1
             self._cuts += cut
+            self._offset_ns = 0
+
+    def loop(self, period_ns: int, lead_ns: int) -> None:
+        """Play the recording again from its start on the same clock: its times sent
+        `period_ns` later than those of the pass before (offset_ns), reading from `lead_ns`
+        before the start (so the first message comes that long after the last). A seek
+        for the thread that plays (it reads again), not a cut, and not for the viewers."""
+        with self._lock:
+            self._anchor_ns = self._sought_ns = max(0, self.start_ns - lead_ns)
+            self._anchor_s = self._clock()
+            self._seeks += 1
+            self._offset_ns += period_ns
 
     def sought(self) -> tuple[int, int]:
         """Return (how many seeks so far, the recording time the last one went to)."""
@@ -170,9 +194,10 @@ class Playback:
         return lambda: self._seeks == seeks
 
     def state(self, *, did_seek: bool = False, request_id: str | None = None) -> PlaybackState:
-        """Return the protocol's PlaybackState of this playback now."""
+        """Return the protocol's PlaybackState of this playback now (its time the one
+        sent: the recording's plus offset_ns)."""
         with self._lock:
-            position = self._position(self._clock())
+            position = self._position(self._clock()) + self._offset_ns
             return PlaybackState(self._status.value, position, self._speed, did_seek, request_id)
 
     def due_in(self, time_ns: int) -> float | None:
@@ -266,6 +291,9 @@ class _Recording:
     end_ns: int
     first_ns: int  # where a pass starts: the first message's log time
     state: SeekState
+    restamp: Restamp | None  # None: a loop starts again with a seek (why: `fixed_clock`)
+    fixed_clock: str
+    lead_ns: int  # a loop's wait from one pass's last message to the next's first
 
 
 def _open_recording(path: Path) -> _Recording:
@@ -283,10 +311,23 @@ def _open_recording(path: Path) -> _Recording:
             raise RecordingError(f"{path}: the recording holds no messages")
         start, end = (stats.message_start_time, stats.message_end_time) if stats else (0, 0)
         first = start if stats else _first_time(f, path)
+        restamp, fixed = restamp_for(summary) if stats else (None, "no statistics")
     except BaseException:
         f.close()
         raise
-    return _Recording(f, specs, start, end, first, SeekState(path, summary))
+    state = SeekState(path, summary)
+    return _Recording(f, specs, start, end, first, state, restamp, fixed, _lead(summary))
+
+
+def _lead(summary: Summary) -> int:
+    """Return the mean interval between the messages of the recording's busiest channel
+    (ns; 0.1 s without two of them): a loop's next pass comes that long after the last,
+    as one more message would."""
+    stats = summary.statistics
+    counts = list(stats.channel_message_counts.values()) if stats else []
+    span = stats.message_end_time - stats.message_start_time if stats else 0
+    most = max(counts, default=0)
+    return span // (most - 1) if most > 1 and span > 0 else _DEFAULT_LEAD_NS
 
 
 def _first_time(f: BinaryIO, path: Path) -> int:
@@ -360,13 +401,19 @@ def serve(
     playback controls (the playbackControl capability, the recording's span in
     serverInfo) pause, play, seek and change the speed. At the end it starts again with
     `loop`, else when a new client subscribes or a client seeks or plays. Every pass is
-    in the one session and begins with its first time: a clock that goes back is a seek
-    to Foxglove and Lichtblick, which drop what they hold, and a client that controls
-    playback is told so by a PlaybackState with did-seek set. (A new session per pass,
-    a new serverInfo sessionId, makes them rebuild every panel, seconds on a small
-    machine, so the Image panels of a short drive never showed at --rate 1; and it
-    clears their clock, so the jump back read as "Data went back in time".) Ctrl-C ends
-    it cleanly.
+    in the one session. A new pass goes on on the same clock: the recording again, every
+    time in it (the messages' and the stamps inside them, mcapfuse/live/restamp.py) one
+    period later (its span and one mean interval of its busiest channel), as if it went
+    on. A clock that went back would be a seek to Lichtblick, whose live Plot panels keep
+    what they drew through a seek (they clear only with a file's preloaded range) and so
+    draw a line from the end of the drive back to its start on every pass. A recording
+    whose stamps cannot be moved (a channel not in protobuf: a ROS 2 bag's CDR, JSON)
+    starts each pass again at its first time, a seek, with a warning; a client that
+    controls playback is told so by a PlaybackState with did-seek set. (A new session
+    per pass, a new serverInfo sessionId, makes the viewers rebuild every panel, seconds
+    on a small machine, and clears their clock, so the jump back read as "Data went back
+    in time".) A client's seek goes to a time of the recording, and from there the times
+    are the recording's again. Ctrl-C ends it cleanly.
     `on_ready` is called with the started server before the first client is awaited.
 
     Raises RecordingError for a missing file or one that is not a readable indexed MCAP
@@ -396,6 +443,12 @@ def serve(
         file=sys.stderr,
         flush=True,
     )
+    if loop and rec.restamp is None:
+        warn(
+            f"--loop: {rec.fixed_clock} in {Path(path).name}: serve cannot move its times on, "
+            "so each pass starts again with a seek to the start (a live Plot panel draws a "
+            "line back to it)"
+        )
     try:
         if on_ready is not None:
             on_ready(live)
@@ -428,11 +481,19 @@ def _play(
         seen = live.clients_seen
         summary.passes += 1
         playback.play()
-        if summary.passes > 1:  # the jump back to the start: a seek to the viewer
+        if summary.passes > 1 and rec.restamp is not None:  # later, on the same clock
+            playback.loop(rec.end_ns - rec.first_ns + rec.lead_ns, rec.lead_ns)
+            at_ns = playback.sought()[1] + playback.offset_ns  # the time the pass sends first
+            live.broadcast_playback_state(
+                PlaybackState("playing", at_ns, playback.speed, False, None)
+            )
+        elif summary.passes > 1:  # the jump back to the start: a seek to the viewer
             playback.seek(rec.first_ns, cut=False)
             restart = PlaybackState("playing", rec.first_ns, playback.speed, True, None)
             live.broadcast_playback_state(restart)
-        if not play_pass(rec.file, path, live, ids, playback, stop, summary, rec.state):
+        if not play_pass(
+            rec.file, path, live, ids, playback, stop, summary, rec.state, rec.restamp
+        ):
             return  # stopped
         if loop:
             continue
@@ -442,7 +503,9 @@ def _play(
             if wake != "moved":
                 break
             # A client sought or played after the end: go on from there.
-            if not play_pass(rec.file, path, live, ids, playback, stop, summary, rec.state):
+            if not play_pass(
+                rec.file, path, live, ids, playback, stop, summary, rec.state, rec.restamp
+            ):
                 return
         if wake is None or not _sleep_until(time.monotonic() + settle_s, stop):
             return
@@ -471,6 +534,7 @@ def play_pass(
     stop: threading.Event,
     summary: PlaybackSummary,
     state: SeekState | None = None,
+    restamp: Restamp | None = None,
 ) -> bool:
     """Send the recording from where `playback` was last sought to its end, as `playback`
     says when; False when stopped. `ids` maps the file's channel ids to the server's
@@ -479,18 +543,23 @@ def play_pass(
     Each reading begins with its time and, after a seek, the `state` in force there,
     stamped with that time. A seek during the pass (from another thread) reads again
     from the new position. What was due before a pause or a seek and has not yet
-    reached the server is dropped there (Playback.unchanged).
+    reached the server is dropped there (Playback.unchanged). Every time is sent
+    Playback.offset_ns later than recorded, the stamps inside the messages too
+    (`restamp`, which a pass with an offset needs).
     """
     while True:
         seeks, start_ns = playback.sought()
+        offset = playback.offset_ns
         moved = playback.not_moved(seeks)
-        live.broadcast_time(start_ns, moved)
+
+        live.broadcast_time(start_ns + offset, moved)
         last_time = start_ns
         if state is not None and start_ns > playback.start_ns:
             for held in state.at(f, start_ns):
                 channel_id = ids.get(held.channel_id)
                 if channel_id is not None:
-                    live.publish_to(channel_id, held.data, start_ns, moved)
+                    held_data = _shifted(restamp, held.channel_id, held.data, offset)
+                    live.publish_to(channel_id, held_data, start_ns + offset, moved)
             playback.restart_clock(seeks)
         for _, channel, message in _messages(f, path, start_ns):
             t = int(message.log_time)
@@ -501,12 +570,22 @@ def play_pass(
                 break
             valid = playback.unchanged(cuts)
             if t != last_time:
-                live.broadcast_time(t, valid)
+                live.broadcast_time(t + offset, valid)
                 last_time = t
             channel_id = ids.get(channel.id)
             if channel_id is not None:
-                live.publish_to(channel_id, bytes(message.data), t, valid)
+                live.publish_to(
+                    channel_id,
+                    _shifted(restamp, channel.id, bytes(message.data), offset),
+                    t + offset,
+                    valid,
+                )
                 summary.messages += 1
         else:
             if playback.end(seeks, last_time):
                 return True
+
+
+def _shifted(restamp: Restamp | None, channel_id: int, data: bytes, offset_ns: int) -> bytes:
+    """Return a message of the file's channel `channel_id` with its stamps `offset_ns` later."""
+    return data if restamp is None else restamp.shift(channel_id, data, offset_ns)

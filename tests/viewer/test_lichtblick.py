@@ -10,6 +10,7 @@ module fixtures, so a check of one more panel is one small test on them.
 
 from __future__ import annotations
 
+import itertools
 import json
 import threading
 import time
@@ -26,7 +27,7 @@ from mcapfuse.layout import _image_panel
 from mcapfuse.live import LiveServer, ServeOptions, serve
 
 from .lichtblick import RENDER_PROBE, Look, Site, alerts, free_port, open_page, take_look
-from .panels import layout_problems, save_panels
+from .panels import coloured_columns, layout_problems, save_panels
 from .remote import Remote, remote
 
 # The Alerts tab's own lines, and the alert Lichtblick raises when its estimate of a topic's
@@ -124,8 +125,9 @@ def file_look(
 
 
 @contextmanager
-def _serving(path: Path) -> Iterator[str]:
-    """`mcapfuse serve PATH --loop` at --rate 1 on a free port; yield its URL."""
+def _serving(path: Path, options: ServeOptions | None = None) -> Iterator[str]:
+    """`mcapfuse serve PATH --loop` (at --rate 1 unless `options` say) on a free port;
+    yield its URL."""
     stop, ready = threading.Event(), threading.Event()
     urls: list[str] = []
 
@@ -135,7 +137,7 @@ def _serving(path: Path) -> Iterator[str]:
 
     thread = threading.Thread(
         target=serve,
-        args=(path, ServeOptions(port=free_port(), loop=True)),
+        args=(path, options or ServeOptions(port=free_port(), loop=True)),
         kwargs={"stop": stop, "on_ready": on_ready},
     )
     thread.start()
@@ -431,3 +433,119 @@ def test_live_points_are_those_of_the_displayed_image(
     assert 9 in rest["Image!unsynced"], f"the control never drew the last point {where}"
     # Moving, every frame drawn is counted: most frames of the synchronized panel are right.
     assert len(moving["Image!synced"]["shown"]) >= MIN_SHOWN, f"too few frames drawn {where}"
+
+
+STEP_FRAMES = 10  # 1 s at 10 Hz: coverage 0 for the first half, 100 for the second
+LOOP_RATE = 2.0  # a pass of 0.5 s
+LOOP_TIMEOUT_S = 20.0  # for the page to draw two passes
+MIN_RUN_GAP_PX = 3  # two runs of line pixels in a column this far apart are two lines
+BACK_LINE_COLUMNS = 0.05  # the share of the chart's columns a line back in time would cross
+
+
+def _write_step(path: Path) -> None:
+    """A metrics channel whose coverage is 0 for the first half of the frames and 100 for
+    the second: one pass plots as a step up, and a line from its end back to its start is
+    a diagonal across the chart, where the step has one line per column."""
+    from mcap_protobuf.writer import Writer
+
+    from mcapfuse.messages import FusionMetrics, timestamp
+
+    with path.open("wb") as f, Writer(f) as writer:
+        for i in range(STEP_FRAMES):
+            ns = 1_000_000_000 + i * 100_000_000
+            coverage = 0.0 if i < STEP_FRAMES // 2 else 100.0
+            metrics = FusionMetrics(timestamp=timestamp(ns), frame_index=i, coverage_pct=coverage)
+            writer.write_message("/fusion/cam/metrics", metrics, log_time=ns, publish_time=ns)
+
+
+def two_line_columns(pixels: np.ndarray[Any, np.dtype[np.uint8]]) -> int:
+    """Return how many columns of a Plot panel's picture cross the plotted line twice: hold
+    coloured pixels (panels.coloured_columns' test) in runs at least MIN_RUN_GAP_PX apart.
+    A line whose time never goes back crosses each column once (in one run, however
+    steep); a line drawn back from a pass's end to its start crosses again."""
+    p = pixels.astype(int)
+    coloured = (p.max(axis=2) - p.min(axis=2)) > 40
+    count = 0
+    for column in coloured.T:
+        rows = np.flatnonzero(column)
+        if rows.size and int(np.diff(rows).max(initial=0)) >= MIN_RUN_GAP_PX:
+            count += 1
+    return count
+
+
+def high_runs(pixels: np.ndarray[Any, np.dtype[np.uint8]]) -> int:
+    """Return how many separate runs of columns hold coloured pixels in the top fifth of
+    the picture: the passes of the step drawn (at 100 of a -10..110 axis)."""
+    p = pixels[: pixels.shape[0] // 5].astype(int)
+    columns = ((p.max(axis=2) - p.min(axis=2)) > 40).any(axis=0).astype(np.int8)
+    return int(np.count_nonzero(np.diff(columns, prepend=0) == 1))
+
+
+def test_two_line_columns_counts_a_second_line() -> None:
+    # A step (one run per column, the riser one tall run) and the same step with a
+    # diagonal drawn back across it, in red on grey.
+    step = np.full((100, 200, 3), 128, np.uint8)
+    step[80:82, :100] = (0, 0, 255)
+    step[10:82, 99:101] = (0, 0, 255)
+    step[10:12, 100:] = (0, 0, 255)
+    assert two_line_columns(step) == 0
+    back = step.copy()
+    for x in range(200):
+        y = 81 - round(71 * x / 199)
+        back[y : y + 2, x] = (0, 0, 255)
+    # The diagonal meets the step near both ends (a run there, not two).
+    assert 150 < two_line_columns(back) < 200
+    assert high_runs(step) == 1
+    assert high_runs(np.concatenate([step, step], axis=1)) == 2
+
+
+def test_live_loop_plots_draw_no_line_back(browser: Any, site: Site, tmp_path: Path) -> None:
+    # `serve --loop` on a step of coverage, several passes into the page: each pass's line
+    # must go on to the right, not draw back from the end of the drive to its start.
+    path = site.data / "step.mcap"
+    _write_step(path)
+    plot = {
+        "paths": [
+            {
+                "value": "/fusion/cam/metrics.coverage_pct",
+                "enabled": True,
+                "timestampMethod": "receiveTime",
+                "label": "cam",
+            }
+        ],
+        "showLegend": False,
+        "showXAxisLabels": True,
+        "showYAxisLabels": True,
+        "xAxisVal": "timestamp",
+        "minYValue": -10.0,
+        "maxYValue": 110.0,
+    }
+    layout = {
+        "configById": {"Plot!step": plot},
+        "globalVariables": {},
+        "userNodes": {},
+        "playbackConfig": {"speed": 1.0},
+        "layout": "Plot!step",
+    }
+    site.put_layout("step.json", layout)
+    options = ServeOptions(port=free_port(), loop=True, rate=LOOP_RATE)
+    limit = BACK_LINE_COLUMNS * (900 - 70)  # the chart's width, about
+    with (
+        _serving(path, options) as ws,
+        open_page(browser, site.live_view(ws, "step.json"), viewport=(900, 500)) as (page, errors),
+    ):
+        # Look until the chart shows two passes (or a line back): a loaded page draws late.
+        deadline = time.monotonic() + LOOP_TIMEOUT_S
+        for k in itertools.count():
+            look = take_look(page, errors, tmp_path / f"step{k}.png")
+            # The chart: right of the y axis's labels, above the x axis's (the plot's margins).
+            chart = look.panel("Plot!step").pixels[10:-40, 60:-10]
+            crossed, passes = two_line_columns(chart), high_runs(chart)
+            if passes >= 2 or crossed > limit or time.monotonic() > deadline:
+                break
+            page.wait_for_timeout(500)
+    where = f"(screenshot {look.shot})"
+    assert look.page_errors == [], where
+    assert crossed <= BACK_LINE_COLUMNS * chart.shape[1], f"{crossed} columns cross twice {where}"
+    assert passes >= 2, f"fewer than two passes drawn {where}"
+    assert coloured_columns(chart) > chart.shape[1] // 2, f"no line drawn {where}"
