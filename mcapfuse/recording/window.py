@@ -153,9 +153,11 @@ def resolve_window(
         last if end is None else _time_ns(end, first),
     )
     if window.end_ns < first or window.start_ns > last:
+        given = [f"--start {start} ({_iso(window.start_ns)})"] if start is not None else []
+        given += [f"--end {end} ({_iso(window.end_ns)})"] if end is not None else []
         raise UsageError(
-            f"{path}: the window {_iso(window.start_ns)} to {_iso(window.end_ns)} is outside "
-            f"the recording ({_iso(first)} to {_iso(last)}, {(last - first) / 1e9:.3f} s)"
+            f"{path}: the window of {' and '.join(given)} holds none of the recording "
+            f"({_iso(first)} to {_iso(last)}, {(last - first) / 1e9:.3f} s)"
         )
     if window.start_ns > window.end_ns:
         raise UsageError(
