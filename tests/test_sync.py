@@ -383,3 +383,65 @@ def test_a_calibration_as_late_as_its_lag_bound_allows_still_counts(
     out += pairing.finish()
     (d,) = out
     assert (d.scan, d.calibration) == (0, want)
+
+
+# -- several LiDARs ----------------------------------------------------------------------
+
+
+def two_lidar_drive(seed: int) -> tuple[list[Event], dict[str, list[tuple[int, int]]]]:
+    """A drive of two LiDARs at other rates, phases and log lags (one dropping scans,
+    the other lost for good part way), a camera at 10 Hz logged late; return the events
+    (kind "scan:<lidar>" or "image") and each LiDAR's scans as (stamp, id)."""
+    rng = np.random.default_rng(seed)
+    events: list[Event] = []
+    scans: dict[str, list[tuple[int, int]]] = {"left": [], "right": []}
+    lost_from = int(rng.integers(10, 60))
+    for lidar, period_ms, phase_ms, until in (("left", 100, 0, 60), ("right", 50, 25, lost_from)):
+        lag = int(rng.integers(0, 300)) * MS
+        for k in range(60 * 100 // period_ms):
+            stamp = (k * period_ms + phase_ms + int(rng.integers(-5, 6))) * MS
+            if stamp >= until * 100 * MS:
+                break
+            if lidar == "left" and rng.random() < 0.3:  # dropped scans: gaps of 200 ms
+                continue
+            ident = len(events)
+            log = stamp + lag + int(rng.integers(0, 50)) * MS
+            events.append((log, ident, f"scan:{lidar}", stamp, ident, ""))
+            scans[lidar].append((stamp, ident))
+    camera_lag = int(rng.integers(0, 1_500)) * MS
+    phase = int(rng.integers(0, 100))
+    for i in range(60):
+        t = (i * 100 + phase) * MS
+        log = t + camera_lag + int(rng.integers(0, 100)) * MS
+        events.append((log, len(events), "image", t, 100_000 + i, ""))
+    return events, scans
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_each_lidar_pairs_by_stamp_as_a_brute_force_says(seed: int) -> None:
+    """Every image gets, of each LiDAR, the scan nearest its stamp within max_sync
+    (ties: the earlier stamp), whatever the LiDARs' rates, lags and losses."""
+    events, scans = two_lidar_drive(seed)
+    pairing: Pairing[int, int, int] = Pairing(SYNC, ("left", "right"))
+    got: dict[int, tuple[int | None, ...]] = {}
+
+    def take(decisions: list[Decision[int, int, int]]) -> None:
+        for d in decisions:
+            assert d.image not in got, "an image decided twice"
+            got[d.image] = d.scans
+
+    for log, _, kind, stamp, ident, _ in sorted(events):
+        take(pairing.advance(log))
+        if kind == "image":
+            take(pairing.add_image(ident, stamp, log))
+        else:
+            take(pairing.add_scan(ident, stamp, log, kind.split(":")[1]))
+    take(pairing.finish())
+
+    def nearest_of(lidar: str, t: int) -> int | None:
+        d, _, ident = min((abs(s - t), s, i) for s, i in scans[lidar])
+        return ident if d <= SYNC else None
+
+    images = [(ident, t) for _, _, kind, t, ident, _ in events if kind == "image"]
+    assert got == {i: (nearest_of("left", t), nearest_of("right", t)) for i, t in images}
+    assert any(s[1] is None for s in got.values()), "the lost LiDAR leaves images without it"
