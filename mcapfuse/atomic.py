@@ -17,10 +17,9 @@ import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from types import TracebackType
 from typing import Any, BinaryIO
 
-from .storage import Location, Upload
+from .storage import Location, StagedFile, Upload
 
 __all__ = ["AtomicFile", "atomic_output", "save_figure", "staged", "write_atomic"]
 
@@ -29,7 +28,7 @@ __all__ = ["AtomicFile", "atomic_output", "save_figure", "staged", "write_atomic
 _MODE = 0o644
 
 
-class AtomicFile:
+class AtomicFile(StagedFile):
     """A binary file written beside `path` and renamed onto it by `commit`.
 
     Used as a context manager: committed when the block ends normally, aborted (the
@@ -62,22 +61,8 @@ class AtomicFile:
         self.file.close()
         self.tmp.unlink(missing_ok=True)
 
-    def __enter__(self) -> BinaryIO:
-        return self.file
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc_type is None:
-            self.commit()
-        else:
-            self.abort()
-
-
-def staged(path: Location) -> AtomicFile | Upload:
+def staged(path: Location) -> StagedFile:
     """Return the file that becomes `path` on commit: an AtomicFile beside a local
     path, a storage.Upload for a URL."""
     if isinstance(path, Path):

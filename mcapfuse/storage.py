@@ -36,6 +36,7 @@ import posixpath
 import re
 import shutil
 import tempfile
+from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,6 +49,7 @@ __all__ = [
     "CONNECT_TIMEOUT_S",
     "READ_BLOCK",
     "Location",
+    "StagedFile",
     "Stat",
     "Upload",
     "Url",
@@ -323,12 +325,38 @@ def open_read(loc: Location, *, block_size: int = READ_BLOCK) -> BinaryIO:
     return _Reading(f, loc)  # type: ignore[return-value]
 
 
-class Upload:
-    """A file written locally and uploaded to `url` by `commit` (see the module's doc).
+class StagedFile(ABC):
+    """A file written where no reader sees it, that becomes its target on `commit`:
+    `file` to write, `commit`, `abort`; as a context manager committed when its block
+    ends normally, aborted when it raises (Upload here, mcapfuse.atomic.AtomicFile)."""
 
-    The same interface as mcapfuse.atomic.AtomicFile: `file` to write, `commit`,
-    `abort`, a context manager that commits when its block ends normally.
-    """
+    file: BinaryIO
+
+    @abstractmethod
+    def commit(self) -> None:
+        """Make the file its target's; abort on any failure."""
+
+    @abstractmethod
+    def abort(self) -> None:
+        """Drop what was written; the target is left as it was."""
+
+    def __enter__(self) -> BinaryIO:
+        return self.file
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.abort()
+
+
+class Upload(StagedFile):
+    """A file written locally and uploaded to `url` by `commit` (see the module's doc)."""
 
     def __init__(self, url: Url) -> None:
         if url.scheme in READ_ONLY:
@@ -357,20 +385,6 @@ class Upload:
     def abort(self) -> None:
         """Drop what was written: nothing was uploaded."""
         self.file.close()
-
-    def __enter__(self) -> BinaryIO:
-        return self.file
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc_type is None:
-            self.commit()
-        else:
-            self.abort()
 
 
 # ------------------------------------------------------------------ fsspec
