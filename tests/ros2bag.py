@@ -248,10 +248,13 @@ def write_rig_bag(
     *,
     period_ns: int = 100_000_000,
     t0_ns: int = 1_600_000_000_000_000_000,
+    distortion_model: str = "plumb_bob",
+    D: np.ndarray | None = None,
 ) -> Path:
     """Write a ROS 2 bag of several LiDARs (`mounts`, x, y, z, intensity float32 each) and
-    one camera (CompressedImage PNG, CameraInfo P = [K | 0]); /tf_static hangs every
-    sensor off base_link, which is the Velodyne's frame. Return the .mcap file."""
+    one camera (CompressedImage PNG, CameraInfo P = [K | 0] with `distortion_model` and D,
+    default none); /tf_static hangs every sensor off base_link, which is the Velodyne's
+    frame. Return the .mcap file."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -329,8 +332,8 @@ def write_rig_bag(
                 header=header(t, "camera_front_optical"),
                 height=h,
                 width=wd,
-                distortion_model="plumb_bob",
-                d=np.zeros(5),
+                distortion_model=distortion_model,
+                d=np.zeros(5) if D is None else np.asarray(D, np.float64),
                 k=K.reshape(-1).copy(),
                 r=np.eye(3).reshape(-1),
                 p=np.hstack([K, np.zeros((3, 1))]).reshape(-1),

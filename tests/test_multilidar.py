@@ -379,3 +379,36 @@ def _in_image(pts: np.ndarray, mount: Mount) -> np.ndarray:
         front & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
     )
     return inside
+
+
+def test_two_lidars_through_a_fisheye_equal_opencvs_fisheye_projection(tmp_path: Path) -> None:
+    """The rig seen through an equidistant (Kannala-Brandt) lens: each LiDAR's n_valid,
+    and the union's, equal cv2.fisheye.projectPoints of its own points counted by hand."""
+    require(DRIVE_0052)
+    rig = mounts()
+    T_velo_cam, K = kitti_camera_pose(RAW_DATE)
+    D = np.array([-0.05, 0.01, -0.002, 0.0005])
+    scans = [DRIVE_0052 / f"velodyne_points/data/{i:010d}.bin" for i in range(2)]
+    images = [DRIVE_0052 / f"image_02/data/{i:010d}.png" for i in range(2)]
+    bag = write_rig_bag(
+        tmp_path / "rig", scans, images, T_velo_cam, K, rig, distortion_model="equidistant", D=D
+    )
+    out = tmp_path / "fused.mcap"
+    fuse(bag, out, FuseOptions(workers=1))
+    metrics = [m for _, _, m in decoded(out, "/fusion/front/metrics")]
+    assert len(metrics) == 2
+    for i, m in enumerate(metrics):
+        total = 0
+        for c, mount in zip(m.lidars, rig, strict=True):
+            T = np.linalg.inv(T_velo_cam) @ mount.T_velo_sensor
+            pts = sensor_points(i, mount).astype(np.float64)
+            z = pts @ T[2, :3] + T[2, 3]
+            front = pts[z > 0]  # in front of the lens: under 90 degrees off its axis
+            rvec, _ = cv2.Rodrigues(T[:3, :3])
+            uv = cv2.fisheye.projectPoints(
+                front.reshape(-1, 1, 3), rvec, np.ascontiguousarray(T[:3, 3]), K, D
+            )[0].reshape(-1, 2)
+            inside = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+            assert c.n_valid == int(inside.sum()), (i, mount.topic)
+            total += int(inside.sum())
+        assert m.n_valid == total
