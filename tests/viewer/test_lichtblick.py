@@ -42,6 +42,11 @@ HIGH_FREQUENCY = {
 LIVE_LOOKS = 3  # live, the page is looked at again until every panel shows (at most 3 times)
 LOOK_EVERY_S = 1.15  # of playback between looks: not a multiple of the 0.8 s pass
 PAUSED_SETTLE_MS = 1500  # paused, for the page to draw what it has received
+# From a file, a 3D panel shows no "Waiting for" while its scene is still being built (on a
+# loaded 2-core machine, seconds after the playback bar shows a time): it is looked at again,
+# FILE_LOOK_EVERY_MS apart, up to FILE_LOOKS times, until every panel shows.
+FILE_LOOKS = 5
+FILE_LOOK_EVERY_MS = 2000
 
 
 def _alerts(lines: list[str], allowed: set[str]) -> list[str]:
@@ -84,14 +89,17 @@ def _open_layout(
     shot: Path,
     remote: Remote | None = None,
 ) -> LayoutLook:
-    """Open `url` and look at the layout. Live (with a `remote` on the server), look up to
-    LIVE_LOOKS times, LOOK_EVERY_S of playback apart, each paused (see remote.py), until
-    every panel shows and two looks were taken."""
+    """Open `url` and look at the layout. From a file, look up to FILE_LOOKS times until
+    every panel shows. Live (with a `remote` on the server), look up to LIVE_LOOKS times,
+    LOOK_EVERY_S of playback apart, each paused (see remote.py), until every panel shows
+    and two looks were taken."""
     start = time.monotonic()
     taken: list[Look] = []
     with open_page(browser, url) as (page, errors):
-        for k in range(1 if remote is None else LIVE_LOOKS):
-            if remote is not None:
+        for k in range(FILE_LOOKS if remote is None else LIVE_LOOKS):
+            if remote is None and k:
+                page.wait_for_timeout(FILE_LOOK_EVERY_MS)
+            elif remote is not None:
                 if k:
                     remote.play()
                     page.wait_for_timeout(LOOK_EVERY_S * 1000)
@@ -99,7 +107,7 @@ def _open_layout(
                 page.wait_for_timeout(PAUSED_SETTLE_MS)
             taken.append(take_look(page, errors, shot.with_name(f"{shot.stem}{k}.png")))
             problems = layout_problems(taken[-1], layout, bare)
-            if not problems and k >= 1:
+            if not problems and (remote is None or k >= 1):
                 break
         lines = alerts(page)
     save_panels(taken[-1])
