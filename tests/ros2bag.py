@@ -57,6 +57,65 @@ def kitti_rings(xyz: np.ndarray) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(np.diff(azimuth) < -np.pi)])
 
 
+class _Ros2:
+    """rosbags' ROS 2 Humble types, and the messages both bag writers build from them."""
+
+    def __init__(self) -> None:
+        from rosbags.typesys import Stores, get_typestore
+
+        self.store = get_typestore(Stores.ROS2_HUMBLE)
+        self.T = self.store.types
+
+    def cdr(self, msg: MsgType) -> bytes:
+        return bytes(self.store.serialize_cdr(msg, msg.__msgtype__))
+
+    def header(self, t: int, frame: str) -> MsgType:
+        Time, Header = self.T["builtin_interfaces/msg/Time"], self.T["std_msgs/msg/Header"]
+        return Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id=frame)
+
+    def transform(self, t: int, parent: str, child: str, M: np.ndarray) -> MsgType:
+        """A TransformStamped of `child`'s pose M (4x4) in `parent`, stamped `t`."""
+        T = self.T
+        return T["geometry_msgs/msg/TransformStamped"](
+            header=self.header(t, parent),
+            child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=M[0, 3], y=M[1, 3], z=M[2, 3]),
+                rotation=T["geometry_msgs/msg/Quaternion"](*quaternion(M[:3, :3])),
+            ),
+        )
+
+    def xyzi_fields(self) -> list[MsgType]:
+        """PointFields x, y, z, intensity: float32 at offsets 0, 4, 8, 12."""
+        PointField = self.T["sensor_msgs/msg/PointField"]
+        return [
+            PointField(name=n, offset=4 * i, datatype=7, count=1)
+            for i, n in enumerate(("x", "y", "z", "intensity"))
+        ]
+
+    def camera_info(
+        self, t: int, size: tuple[int, int], K: np.ndarray, model: str, D: np.ndarray
+    ) -> MsgType:
+        """The CameraInfo of an image `size` (height, width) in camera_front_optical:
+        K, `model` with D, R = I and P = [K | 0]."""
+        T = self.T
+        return T["sensor_msgs/msg/CameraInfo"](
+            header=self.header(t, "camera_front_optical"),
+            height=size[0],
+            width=size[1],
+            distortion_model=model,
+            d=np.asarray(D, np.float64),
+            k=K.reshape(-1).copy(),
+            r=np.eye(3).reshape(-1),
+            p=np.hstack([K, np.zeros((3, 1))]).reshape(-1),
+            binning_x=0,
+            binning_y=0,
+            roi=T["sensor_msgs/msg/RegionOfInterest"](
+                x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+            ),
+        )
+
+
 def write_bag(
     path: Path,
     scans: Sequence[Path],
@@ -81,31 +140,12 @@ def write_bag(
     do: point i of ring 0, point i of ring 1, ..., then point i + 1 of each.
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
 
-    ts = get_typestore(Stores.ROS2_HUMBLE)
-    T = ts.types
-    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+    ros = _Ros2()
+    ts, T, header = ros.store, ros.T, ros.header
     PointField, PointCloud2 = T["sensor_msgs/msg/PointField"], T["sensor_msgs/msg/PointCloud2"]
     Image, CompressedImage = T["sensor_msgs/msg/Image"], T["sensor_msgs/msg/CompressedImage"]
-    CameraInfo, ROI = T["sensor_msgs/msg/CameraInfo"], T["sensor_msgs/msg/RegionOfInterest"]
-    TFMessage, Stamped = T["tf2_msgs/msg/TFMessage"], T["geometry_msgs/msg/TransformStamped"]
-    Transform, Vector3 = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/Vector3"]
-    Quaternion = T["geometry_msgs/msg/Quaternion"]
-
-    def header(t: int, frame: str) -> MsgType:
-        return Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id=frame)
-
-    def tf(parent: str, child: str, M: np.ndarray) -> MsgType:
-        return Stamped(
-            header=header(t0_ns, parent),
-            child_frame_id=child,
-            transform=Transform(
-                translation=Vector3(x=M[0, 3], y=M[1, 3], z=M[2, 3]),
-                rotation=Quaternion(*quaternion(M[:3, :3])),
-            ),
-        )
-
+    CameraInfo, TFMessage = T["sensor_msgs/msg/CameraInfo"], T["tf2_msgs/msg/TFMessage"]
     T_base_velo = np.eye(4) if T_base_velo is None else T_base_velo
     T_base_cam = T_base_velo @ T_velo_cam
     if padded:  # x, y, z float32, 4 bytes of padding, intensity as float64: point_step 24
@@ -115,17 +155,10 @@ def write_bag(
         ]
         step = 24
     elif ring:  # x, y, z, intensity float32, ring uint16 and 2 bytes of padding
-        fields = [
-            PointField(name=n, offset=4 * i, datatype=7, count=1)
-            for i, n in enumerate(("x", "y", "z", "intensity"))
-        ] + [PointField(name="ring", offset=16, datatype=4, count=1)]
+        fields = [*ros.xyzi_fields(), PointField(name="ring", offset=16, datatype=4, count=1)]
         step = 20
     else:
-        fields = [
-            PointField(name=n, offset=4 * i, datatype=7, count=1)
-            for i, n in enumerate(("x", "y", "z", "intensity"))
-        ]
-        step = 16
+        fields, step = ros.xyzi_fields(), 16
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         c_tf = w.add_connection("/tf_static", TFMessage.__msgtype__, typestore=ts)
         c_pc = w.add_connection("/velodyne/points", PointCloud2.__msgtype__, typestore=ts)
@@ -135,8 +168,8 @@ def write_bag(
         c_ci = w.add_connection("/camera/front/camera_info", CameraInfo.__msgtype__, typestore=ts)
         msg = TFMessage(
             transforms=[
-                tf("base_link", "velodyne", T_base_velo),
-                tf("base_link", "camera_front_optical", T_base_cam),
+                ros.transform(t0_ns, "base_link", "velodyne", T_base_velo),
+                ros.transform(t0_ns, "base_link", "camera_front_optical", T_base_cam),
             ]
         )
         w.write(c_tf, t0_ns, ts.serialize_cdr(msg, TFMessage.__msgtype__))
@@ -190,20 +223,8 @@ def write_bag(
                     data=rgb.reshape(-1),
                 )
             w.write(c_im, t, ts.serialize_cdr(img, image_type.__msgtype__))
-            info = CameraInfo(
-                header=header(t, "camera_front_optical"),
-                height=h,
-                width=wd,
-                distortion_model=distortion_model,
-                d=np.asarray(D, dtype=np.float64),
-                k=K.reshape(-1).copy(),
-                r=np.eye(3).reshape(-1),
-                p=np.hstack([K, np.zeros((3, 1))]).reshape(-1),
-                binning_x=0,
-                binning_y=0,
-                roi=ROI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
-            )
-            w.write(c_ci, t, ts.serialize_cdr(info, CameraInfo.__msgtype__))
+            info = ros.camera_info(t, (h, wd), K, distortion_model, np.asarray(D))
+            w.write(c_ci, t, ros.cdr(info))
     return next(path.glob("*.mcap"))
 
 
@@ -256,38 +277,19 @@ def write_rig_bag(
     default none); /tf_static hangs every sensor off base_link, which is the Velodyne's
     frame. Return the .mcap file."""
     from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
 
-    ts = get_typestore(Stores.ROS2_HUMBLE)
-    T = ts.types
-    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
-    PointField, PointCloud2 = T["sensor_msgs/msg/PointField"], T["sensor_msgs/msg/PointCloud2"]
-    CompressedImage, CameraInfo = (
+    ros = _Ros2()
+    ts, T, header = ros.store, ros.T, ros.header
+    PointCloud2, CompressedImage = (
+        T["sensor_msgs/msg/PointCloud2"],
         T["sensor_msgs/msg/CompressedImage"],
-        T["sensor_msgs/msg/CameraInfo"],
     )
-    ROI = T["sensor_msgs/msg/RegionOfInterest"]
-    TFMessage, Stamped = T["tf2_msgs/msg/TFMessage"], T["geometry_msgs/msg/TransformStamped"]
-    Transform, Vector3 = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/Vector3"]
-    Quaternion = T["geometry_msgs/msg/Quaternion"]
-
-    def header(t: int, frame: str) -> MsgType:
-        return Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id=frame)
+    CameraInfo, TFMessage = T["sensor_msgs/msg/CameraInfo"], T["tf2_msgs/msg/TFMessage"]
 
     def tf(child: str, M: np.ndarray) -> MsgType:
-        return Stamped(
-            header=header(t0_ns, "base_link"),
-            child_frame_id=child,
-            transform=Transform(
-                translation=Vector3(x=M[0, 3], y=M[1, 3], z=M[2, 3]),
-                rotation=Quaternion(*quaternion(M[:3, :3])),
-            ),
-        )
+        return ros.transform(t0_ns, "base_link", child, M)
 
-    fields = [
-        PointField(name=n, offset=4 * i, datatype=7, count=1)
-        for i, n in enumerate(("x", "y", "z", "intensity"))
-    ]
+    fields = ros.xyzi_fields()
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         c_tf = w.add_connection("/tf_static", TFMessage.__msgtype__, typestore=ts)
         c_pc = {
@@ -328,18 +330,6 @@ def write_rig_bag(
             img = CompressedImage(header=header(t, "camera_front_optical"), format="png", data=png)
             w.write(c_im, t, ts.serialize_cdr(img, CompressedImage.__msgtype__))
             h, wd = imread(image).shape[:2]
-            info = CameraInfo(
-                header=header(t, "camera_front_optical"),
-                height=h,
-                width=wd,
-                distortion_model=distortion_model,
-                d=np.zeros(5) if D is None else np.asarray(D, np.float64),
-                k=K.reshape(-1).copy(),
-                r=np.eye(3).reshape(-1),
-                p=np.hstack([K, np.zeros((3, 1))]).reshape(-1),
-                binning_x=0,
-                binning_y=0,
-                roi=ROI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
-            )
-            w.write(c_ci, t, ts.serialize_cdr(info, CameraInfo.__msgtype__))
+            info = ros.camera_info(t, (h, wd), K, distortion_model, np.zeros(5) if D is None else D)
+            w.write(c_ci, t, ros.cdr(info))
     return next(path.glob("*.mcap"))
