@@ -180,6 +180,7 @@ def test_times_parse_to_nanoseconds() -> None:
     ("args", "expected"),
     [
         (["--start", "1.5", "--end", "1.0"], r"--start 1\.5 .* comes after --end 1\.0"),
+        (["--start", "10", "--end", "5"], r"--start 10 .* comes after --end 5 "),
         (["--start", "100"], r"window of --start 100 \(.*\) holds none of the recording"),
         (["--end", "1999-01-01T00:00:00Z"], r"window of --end 1999-01-01T00:00:00Z .* holds none"),
         (["--start", "noon"], r"--start: expected an RFC 3339 time"),

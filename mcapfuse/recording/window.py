@@ -140,7 +140,8 @@ def resolve_window(
     """Return the window `start`..`end` of the recording (None: neither is given).
 
     Seconds count from the recording's first message. Raises UsageError naming `path`
-    when the start comes after the end or the window holds none of the recording.
+    when the start comes after the end (checked first: both may lie outside the
+    recording) or the window holds none of the recording.
     """
     if start is None and end is None:
         return None
@@ -152,17 +153,17 @@ def resolve_window(
         first if start is None else _time_ns(start, first),
         last if end is None else _time_ns(end, first),
     )
+    if start is not None and end is not None and window.start_ns > window.end_ns:
+        raise UsageError(
+            f"{path}: --start {start} ({_iso(window.start_ns)}) comes after --end {end} "
+            f"({_iso(window.end_ns)})"
+        )
     if window.end_ns < first or window.start_ns > last:
         given = [f"--start {start} ({_iso(window.start_ns)})"] if start is not None else []
         given += [f"--end {end} ({_iso(window.end_ns)})"] if end is not None else []
         raise UsageError(
             f"{path}: the window of {' and '.join(given)} holds none of the recording "
             f"({_iso(first)} to {_iso(last)}, {(last - first) / 1e9:.3f} s)"
-        )
-    if window.start_ns > window.end_ns:
-        raise UsageError(
-            f"{path}: --start {start} ({_iso(window.start_ns)}) comes after --end {end} "
-            f"({_iso(window.end_ns)})"
         )
     return window
 
