@@ -167,6 +167,8 @@ def _cmd_fuse(args: argparse.Namespace) -> int:
     if not args.quiet:
         fused = ", ".join(
             f"{c.name}: {c.fused}/{c.images} ({c.anomalies} anomalous)"
+            if c.images
+            else f"{c.name}: no images"  # e.g. none in the --start/--end window
             for c in summary.cameras.values()
         )
         print(f"wrote {summary.output}: fused frames {fused}")

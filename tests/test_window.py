@@ -222,3 +222,19 @@ def test_fleet_fuse_takes_the_window_options(
     err = capsys.readouterr().err.strip()
     assert err.startswith("mcapfuse: error: --start: expected an RFC 3339 time"), err
     assert not out.exists()
+
+
+def test_a_camera_without_images_in_the_window_says_so(
+    both_cameras_0052: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Colour frames 10-15 by index; the gray camera logs frames 0-9 only.
+    messages, _ = _read(both_cameras_0052)
+    colour = [m[1] for m in messages if m[0] == COLOUR]
+    start, end = colour[10], colour[15]
+    assert not [m for m in messages if m[0] == GRAY and start <= m[1] <= end]
+    out = tmp_path / "cut.mcap"
+    args = ["--start", _rfc3339(start), "--end", _rfc3339(end), "--workers", "1"]
+    assert main(["fuse", str(both_cameras_0052), "-o", str(out), *args]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "camera_gray_left: no images" in line, line
+    assert "camera_color_left: 6/6 (" in line, line
