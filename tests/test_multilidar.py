@@ -254,14 +254,117 @@ def test_degrade_dropout_names_one_lidar_and_fuse_flags_it(tmp_path: Path) -> No
     assert [v.frame_index for v in scores if v.is_anomaly] == [3, 4]
 
 
-def test_degrade_refuses_two_named_lidars(
+def degraded_scans(path: Path, topic: str) -> list[npt.NDArray[np.float32]]:
+    """Return the xyz (N, 3) of every scan on `topic` of a degraded bag, in log-time order."""
+    from mcap.reader import make_reader
+
+    from mcapfuse.recording.decode import decode_message
+    from mcapfuse.types import PointCloud
+
+    out = []
+    with path.open("rb") as f:
+        for s, c, m in make_reader(f).iter_messages(topics=[topic], log_time_order=True):
+            cloud = decode_message(s, c, m)
+            assert isinstance(cloud, PointCloud), topic
+            out.append(np.asarray(cloud.xyz))
+    return out
+
+
+def ground_truth(path: Path) -> list[Any]:
+    return [m for _, _, m in decoded(path, "/mcapfuse/ground_truth")]
+
+
+def test_degrade_occludes_every_lidars_window_counted_by_hand(tmp_path: Path) -> None:
+    """With several LiDARs and no --lidar, occlusion (target=lidar, a 60 degree sector
+    ahead) takes from each LiDAR's scan the points within 30 degrees of its own +x
+    axis: x > 0 and |y| < x tan 30 degrees, counted by hand; the rest stay as recorded,
+    in order. Each frame's label names both LiDARs."""
+    require(DRIVE_0052)
+    rig = mounts()
+    bag = rig_bag(tmp_path, FRAMES, rig)
+    out = tmp_path / "degraded.mcap"
+    condition = "occlusion,target=lidar,sector_deg=60"
+    assert main(["degrade", str(bag), "-o", str(out), "--condition", condition]) == 0
+    for mount in rig:
+        scans = degraded_scans(out, mount.topic)
+        assert len(scans) == FRAMES
+        for i, got in enumerate(scans):
+            xyz = sensor_points(i, mount).astype(np.float64)
+            blocked = (xyz[:, 0] > 0) & (np.abs(xyz[:, 1]) < xyz[:, 0] * np.tan(np.radians(30)))
+            assert 1000 < blocked.sum() < len(xyz) - 1000, (mount.topic, i)  # both kinds
+            assert len(got) == len(xyz) - blocked.sum(), (mount.topic, i)
+            np.testing.assert_array_equal(got, xyz[~blocked].astype(np.float32))
+    labels = ground_truth(out)
+    assert [label.frame_index for label in labels] == list(range(FRAMES))
+    for label in labels:
+        (c,) = label.conditions
+        assert (c.name, list(c.topics)) == ("occlusion", [LEFT, RIGHT])
+        assert c.parameters["sector_deg"] == 60
+
+
+@pytest.mark.parametrize("sensor", [f"{LEFT}+{RIGHT}", "lidar"])
+def test_degrade_dropout_of_several_lidars(tmp_path: Path, sensor: str) -> None:
+    """dropout,probability=1 on frames 3-4 of 10 drops both LiDARs' scans, named with
+    sensor=A+B or, for every LiDAR, sensor=lidar; the images stay; each label counts 2
+    scans lost and names both LiDARs; fuse then finds no scan for those images."""
+    require(DRIVE_0052)
+    bag = rig_bag(tmp_path, 10, mounts())
+    out, fused = tmp_path / "degraded.mcap", tmp_path / "fused.mcap"
+    condition = f"dropout,sensor={sensor},probability=1"
+    argv = ["degrade", str(bag), "-o", str(out), "--condition", condition, "--frames", "3:5"]
+    assert main(argv) == 0
+    assert [len(degraded_scans(out, t)) for t in (LEFT, RIGHT)] == [8, 8]
+    labels = ground_truth(out)
+    assert [label.frame_index for label in labels] == [3, 4]
+    for label in labels:
+        (c,) = label.conditions
+        assert list(c.topics) == [LEFT, RIGHT]
+        assert (c.parameters["dropped_lidar"], c.parameters["dropped_images"]) == (2, 0)
+    summary = fuse(out, fused, FuseOptions(workers=1))
+    assert summary.cameras["front"].unpaired == 2
+    metrics = [m for _, _, m in decoded(fused, "/fusion/front/metrics")]
+    assert [m.frame_index for m in metrics] == [0, 1, 2, 5, 6, 7, 8, 9]
+
+
+def test_degrade_conditions_each_on_their_lidars(tmp_path: Path) -> None:
+    """occlusion (every LiDAR) with dropout,sensor=RIGHT on frames 1-2 of 3: the right
+    scans are lost there, the left ones occluded (by hand), and each label names the
+    LiDARs each condition changed: occlusion the left alone where the right is lost."""
+    require(DRIVE_0052)
+    rig = mounts()
+    bag = rig_bag(tmp_path, 3, rig)
+    out = tmp_path / "degraded.mcap"
+    argv = ["degrade", str(bag), "-o", str(out), "--frames", "1:3"]
+    argv += ["--condition", "occlusion,target=lidar,sector_deg=60,azimuth_deg=90"]
+    argv += ["--condition", f"dropout,sensor={RIGHT},probability=1"]
+    assert main(argv) == 0
+    assert len(degraded_scans(out, RIGHT)) == 1
+    for i, got in enumerate(degraded_scans(out, LEFT)):
+        xyz = sensor_points(i, rig[0]).astype(np.float64)
+        # Within 30 degrees of +y: y > 0 and |x| < y tan 30 degrees.
+        blocked = (xyz[:, 1] > 0) & (np.abs(xyz[:, 0]) < xyz[:, 1] * np.tan(np.radians(30)))
+        expected = xyz if i == 0 else xyz[~blocked]
+        np.testing.assert_array_equal(got, expected.astype(np.float32))
+    for label in ground_truth(out):
+        topics = {c.name: list(c.topics) for c in label.conditions}
+        assert topics == {"occlusion": [LEFT], "dropout": [RIGHT]}, label.frame_index
+
+
+def test_degrade_refuses_a_sensor_lidar_left_out(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     require(DRIVE_0052)
     bag = rig_bag(tmp_path, 1, mounts())
-    argv = ["degrade", str(bag), "-o", str(tmp_path / "d.mcap"), "--lidar", LEFT]
-    line = run_error(capsys, [*argv, "--condition", f"dropout,sensor={RIGHT}"])
-    assert "several LiDARs (/lidar_left/points, /lidar_right/points)" in line
+    argv = ["degrade", str(bag), "-o", str(tmp_path / "d.mcap")]
+    line = run_error(capsys, [*argv, "--lidar", LEFT, "--condition", f"dropout,sensor={RIGHT}"])
+    assert f"condition dropout: sensor={RIGHT} names a LiDAR --lidar {LEFT} leaves out" in line
+    line = run_error(capsys, [*argv, "--condition", f"dropout,sensor={LEFT}+/lidar_rear/points"])
+    assert "sensor=/lidar_rear/points is not a point cloud channel" in line
+    line = run_error(capsys, [*argv, "--condition", f"dropout,sensor={LEFT}+lidar"])
+    assert f"sensor='{LEFT}+lidar'; expected one of lidar, camera, both or topics" in line
+    line = run_error(capsys, [*argv, "--condition", f"dropout,sensor={LEFT}+{LEFT}"])
+    assert "expected one of" in line
+    assert not (tmp_path / "d.mcap").exists()
 
 
 def test_layout_and_report_show_each_lidar(tmp_path: Path) -> None:

@@ -1,9 +1,9 @@
 """The options of `mcapfuse degrade`, checked, and the channels a pass degrades.
 
-`select` chooses, from the summary alone, the LiDAR, the cameras (the first given, or
-the one with most messages, is the frame clock), the transforms, and each camera's
-calibration topic as fuse matches them; it raises for a condition that needs a sensor
-the recording lacks.
+`select` chooses, from the summary alone, the LiDARs (--lidar's, else every point
+cloud channel), the cameras (the first given, or the one with most messages, is the
+frame clock), the transforms, and each camera's calibration topic as fuse matches
+them; it raises for a condition that needs a sensor the recording lacks.
 """
 
 from __future__ import annotations
@@ -49,7 +49,8 @@ class DegradeOptions:
     indices of the frame clock, A included, B excluded, None for the recording's ends;
     `ramp` grows each severity linearly from 0 at A to its value at B-1; `cameras` the
     image topics to degrade (default all; the first given is the frame clock, else the
-    one with most messages); `lidar` the point cloud topic (default: the only one);
+    one with most messages); `lidar` the one point cloud topic to degrade (default:
+    every one);
     `workers` the threads that degrade a frame's messages (default: usable cores, at
     most 4; the output is the same for any number).
     """
@@ -78,7 +79,7 @@ class DegradeSummary:
 
     output: Location
     frame_clock: str
-    lidar_topic: str | None
+    lidar_topics: tuple[str, ...]
     camera_topics: tuple[str, ...]
     frames: int = 0
     degraded_frames: int = 0
@@ -121,7 +122,10 @@ def check_options(options: DegradeOptions) -> None:
 
 @dataclass(frozen=True)
 class Channels:
-    lidar: str | None
+    """What a pass degrades: its LiDARs (in channel order; none, or one of them, at
+    least) and cameras, the frame clock's topic, the transform topics, message counts."""
+
+    lidars: tuple[str, ...]
     cameras: tuple[str, ...]
     clock: str
     transforms: tuple[str, ...]
@@ -132,16 +136,36 @@ class Channels:
     calibration_topics: set[str] = field(default_factory=set)
 
 
-def _named_lidar(options: DegradeOptions, specs: Sequence[ConditionSpec]) -> str | None:
-    """Return the LiDAR --lidar or a condition (dropout's sensor=TOPIC) names, or None;
-    raise UsageError when they name different ones."""
-    named = {options.lidar} if options.lidar is not None else set()
-    named |= {t for s in specs if (t := s.condition.lidar_topic(s.option_map)) is not None}
-    if len(named) > 1:
-        raise UsageError(
-            f"the options name several LiDARs ({', '.join(sorted(named))}); degrade degrades one"
-        )
-    return next(iter(named), None)
+def _lidars(
+    clouds: Sequence[str],
+    path: Location,
+    options: DegradeOptions,
+    specs: Sequence[ConditionSpec],
+    channels: str,
+) -> tuple[str, ...]:
+    """Return the LiDARs the pass degrades: --lidar's, else every point cloud channel.
+
+    Raises RecordingError for a topic --lidar or a condition's sensor= names that is not
+    a point cloud channel, UsageError for one --lidar leaves out.
+    """
+    named = [(options.lidar, "--lidar")] if options.lidar is not None else []
+    named += [(t, f"condition {s.name}: sensor=") for s in specs for t in s.lidar_topics]
+    for topic, option in named:
+        if topic not in clouds:
+            raise RecordingError(
+                f"{path}: {option}{' ' if option.startswith('-') else ''}{topic} is not a "
+                f"point cloud channel we decode (channels: {channels})"
+            )
+    if options.lidar is None:
+        return tuple(clouds)
+    for spec in specs:
+        for topic in spec.lidar_topics:
+            if topic != options.lidar:
+                raise UsageError(
+                    f"condition {spec.name}: sensor={topic} names a LiDAR --lidar "
+                    f"{options.lidar} leaves out; drop --lidar to degrade several LiDARs"
+                )
+    return (options.lidar,)
 
 
 def select(
@@ -171,21 +195,7 @@ def select(
     # fuse's coloured points (/fusion/C/colored_points) are a point cloud, not a LiDAR.
     clouds = [t for t in kinds.get("pointcloud", []) if not t.startswith(FUSED_PREFIX)]
     images = kinds.get("image", [])
-    chosen = _named_lidar(options, specs)
-    if chosen is not None:
-        option = "--lidar" if chosen == options.lidar else "sensor="
-        if chosen not in clouds:
-            raise RecordingError(
-                f"{path}: {option} {chosen} is not a point cloud channel we decode "
-                f"(channels: {channels})"
-            )
-        lidar: str | None = chosen
-    elif len(clouds) > 1:
-        raise UsageError(
-            f"{path}: several point cloud channels ({', '.join(clouds)}); choose one with --lidar"
-        )
-    else:
-        lidar = clouds[0] if clouds else None
+    lidars = _lidars(clouds, path, options, specs, channels)
     if options.cameras:
         for topic in options.cameras:
             if topic not in images:
@@ -205,7 +215,7 @@ def select(
                 f"condition {spec.name} needs a camera image channel; {path} has none "
                 f"(channels: {channels})"
             )
-        if need_lidar and lidar is None:
+        if need_lidar and not lidars:
             raise RecordingError(
                 f"condition {spec.name} needs a LiDAR point cloud channel; {path} has none "
                 f"(channels: {channels})"
@@ -217,11 +227,11 @@ def select(
             f"channel (channels: {channels})"
         )
     if not clock:
-        if lidar is None:
+        if not lidars:
             raise RecordingError(f"{path}: no camera or LiDAR channel to degrade ({channels})")
-        clock = lidar
+        clock = lidars[0]
     if stats is None:
         raise RecordingError(f"{path}: MCAP file has no statistics; expected an indexed file")
     calibs = kinds.get("calibration", [])
     matched = {t: match_calibration(t, calibs)[0] if calibs else None for t in cameras}
-    return Channels(lidar, cameras, clock, transforms, counts, matched, calibration_topics)
+    return Channels(lidars, cameras, clock, transforms, counts, matched, calibration_topics)

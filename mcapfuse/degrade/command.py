@@ -1,13 +1,16 @@
 """`mcapfuse degrade`: GCC-like degradations of a recording, with a ground-truth channel.
 
 One streaming pass in log-time order. Frames are the messages of the frame clock (the
-first camera's images, or the LiDAR's scans when there is no camera), numbered from 0.
-Every LiDAR, camera image and (for drift) transform message belongs to the frame whose
+first camera's images, or the first LiDAR's scans when there is no camera), numbered
+from 0. The LiDARs degraded are every point cloud channel (--lidar: that one alone); a
+LiDAR condition changes each of them, or those its sensor= names (dropout). Every
+LiDAR scan, camera image and (for drift) transform message belongs to the frame whose
 clock message is nearest in time (the midpoint between two clock messages splits them;
 a message more than 1 s from every clock message belongs to none). A frame is degraded
 once the stream has passed it and each of its images has been paired with its scan, or
 decided unpaired, and with its calibration, by the same core as fuse's (mcapfuse.sync:
-the scan nearest the image's stamp, within max_sync_ms; the calibration its stamp says,
+each LiDAR's scan nearest the image's stamp, within max_sync_ms; the first LiDAR's that
+has one gives the image its distance estimate; the calibration its stamp says,
 of the calibration topic fuse matches to the camera, else by frame_id), so memory holds
 a few frames whatever the recording's length and whatever the sensors do.
 
@@ -65,7 +68,9 @@ def _run_metadata(
         "ramp": json.dumps(options.ramp),
         "seed": str(options.seed),
         "frame_clock": channels.clock,
-        "lidar_topic": channels.lidar or "",
+        # Several LiDARs: "a, b" as FusionMetrics.lidar_topic says them, and the list.
+        "lidar_topic": ", ".join(channels.lidars),
+        "lidar_topics": json.dumps(list(channels.lidars)),
         "camera_topics": json.dumps(list(channels.cameras)),
         "max_sync_ms": f"{options.max_sync_ms:g}",
         "ground_truth_topic": GROUND_TRUTH_TOPIC,
@@ -85,7 +90,7 @@ def degrade(
     out = location(out)
     with open_recording(input_path, out, force=options.force) as rec:
         channels = select(rec.summary, rec.path, options, specs)
-        summary = DegradeSummary(out, channels.clock, channels.lidar, channels.cameras)
+        summary = DegradeSummary(out, channels.clock, channels.lidars, channels.cameras)
         with open_output(rec, out, compression=options.compression) as writer:
             pass_ = DegradePass(channels, specs, options, writer, summary)
             run(rec, pass_, desc="degrade")

@@ -92,6 +92,16 @@ class _Rewrite:
 
 
 @dataclass(frozen=True)
+class _Result:
+    """A sensor message degraded: its rewrite (None: unchanged), whether an image's
+    distance estimate had no scan, and the conditions that changed it."""
+
+    rewrite: _Rewrite | None
+    unpaired: bool = False
+    by: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class _Active:
     """One condition on one frame: its spec, severity and physical parameters."""
 
@@ -136,17 +146,20 @@ class DegradePass:
             frozenset(t for t in channels.calibrations.values() if t is not None),
             any(t is None for t in channels.calibrations.values()),
         )
+        # Each image pairs with a scan of every LiDAR; its distance estimate takes the
+        # first LiDAR's (in channel order) that has one near enough.
         self.pairing: Pairing[_Item, PointCloud, tuple[CameraModel, str]] = Pairing(
-            self.max_sync_ns
+            self.max_sync_ns, channels.lidars or (None,)
         )
         self.shapes: deque[tuple[PointCloud, ScanShape]] = deque(maxlen=4)  # per scan
-        self.lidar_frame: str | None = None
+        self.lidar_frames: dict[str, str] = {}  # LiDAR topic -> its scans' frame_id
+        # The LiDARs each condition may change: those its sensor= names, else every one.
+        self.scope = {s.name: frozenset(s.lidar_topics or channels.lidars) for s in specs}
         self.static_edges: dict[tuple[str, str], str] = {}  # (parent, child) -> topic
         self.static_drifted = False  # the whole recording's chain, drifted once
         self.frame_drifted = False
         self.tracked: dict[str, Role] = {t: "camera" for t in channels.cameras}
-        if channels.lidar is not None:
-            self.tracked[channels.lidar] = "lidar"
+        self.tracked.update({t: "lidar" for t in channels.lidars})
         if any(s.name == "drift" for s in specs):
             self.tracked.update({t: "transforms" for t in channels.transforms})
         # An earlier stamp (desync < 0) moves a message before others already seen: hold
@@ -161,6 +174,12 @@ class DegradePass:
         self.out: OrderedOutput[tuple[int, int, int]] = OrderedOutput(writer)
         self.unpaired: dict[str, int] = {}
         self.bad: dict[str, str] = {}
+
+    @property
+    def lidar_frame(self) -> str | None:
+        """Return the frame of the first LiDAR (in channel order) a scan came from, or
+        None: drift's chain, and an unpaired image's distance estimate, start there."""
+        return next((self.lidar_frames[t] for t in self.ch.lidars if t in self.lidar_frames), None)
 
     # -- input
 
@@ -230,8 +249,10 @@ class DegradePass:
         """Give a scan or an image to the pairing core; mark the images it decides."""
         if isinstance(item.decoded, PointCloud):
             scan = item.decoded
-            self.lidar_frame = scan.frame_id
-            decisions = self.pairing.add_scan(scan, scan.timestamp_ns, item.message.log_time)
+            self.lidar_frames[item.channel.topic] = scan.frame_id
+            decisions = self.pairing.add_scan(
+                scan, scan.timestamp_ns, item.message.log_time, item.channel.topic
+            )
         elif isinstance(item.decoded, Image):
             item.decided = False
             image = item.decoded
@@ -244,7 +265,7 @@ class DegradePass:
     @staticmethod
     def _decided(decisions: list[Decision[_Item, PointCloud, tuple[CameraModel, str]]]) -> None:
         for d in decisions:
-            d.image.paired = d.scan
+            d.image.paired = next((s for s in d.scans if s is not None), None)
             d.image.calibration = d.calibration
             d.image.decided = True
 
@@ -324,14 +345,16 @@ class DegradePass:
             severity = self._severity(spec, frame.index)
             active.append(_Active(spec, severity, spec.physical(severity)))
         extras: dict[str, dict[str, float]] = {a.spec.name: {} for a in active}
+        # The topics each condition changed, re-stamped or dropped in this frame.
+        touched: dict[str, set[str]] = {a.spec.name: set() for a in active}
         self.frame_drifted = False
         per_topic: dict[str, int] = {}
-        jobs: list[tuple[_Item, Callable[[], tuple[_Rewrite | None, bool]]]] = []
+        jobs: list[tuple[_Item, Callable[[], _Result]]] = []
         for item in items:
             k = per_topic.get(item.channel.topic, 0)
             per_topic[item.channel.topic] = k + 1
             stream = f"{item.channel.topic}#{k}"
-            if item.decoded is None or self._dropped(item, frame, active, stream, extras):
+            if item.decoded is None or self._dropped(item, frame, active, stream, extras, touched):
                 if item.decoded is None:  # undecodable: left as recorded
                     self._copy(item.key, item.schema, item.channel, item.message)
                 continue
@@ -341,7 +364,7 @@ class DegradePass:
                 self._prepare_distance(item, active)
                 jobs.append((item, partial(self._camera, item, frame, active, stream)))
             else:
-                self._transforms(item, frame, active)
+                self._transforms(item, frame, active, touched)
         # The sensor messages are independent: degrade them in parallel, then apply the
         # results in message order (the output buffer orders them by key anyway).
         if self.pool is not None and len(jobs) > 1:
@@ -349,17 +372,19 @@ class DegradePass:
             results = [f.result() for f in futures]
         else:
             results = [job() for _, job in jobs]
-        for (item, _), (rewrite, unpaired) in zip(jobs, results, strict=True):
-            if unpaired:
-                topic = item.channel.topic
+        for (item, _), result in zip(jobs, results, strict=True):
+            topic = item.channel.topic
+            if result.unpaired:
                 self.unpaired[topic] = self.unpaired.get(topic, 0) + 1
                 self.summary.unpaired_images += 1
-            if rewrite is None:
+            if result.rewrite is None:
                 self._copy(item.key, item.schema, item.channel, item.message)
             else:
-                self._changed(item, rewrite)
+                self._changed(item, result.rewrite)
+                for name in result.by:
+                    touched[name].add(topic)
         self._check_drifted(frame, active)
-        self._label(frame, active, extras)
+        self._label(frame, active, extras, touched)
         self.summary.degraded_frames += 1
 
     # -- per message
@@ -371,20 +396,22 @@ class DegradePass:
         active: list[_Active],
         stream: str,
         extras: dict[str, dict[str, float]],
+        touched: dict[str, set[str]],
     ) -> bool:
         if item.role == "transforms":
             return False
+        topic = item.channel.topic
         sensor: Literal["lidar", "camera"] = "lidar" if item.role == "lidar" else "camera"
         for a in active:
             p = a.spec.condition.drop_probability(a.params, sensor)
-            if p <= 0:
+            if p <= 0 or (sensor == "lidar" and topic not in self.scope[a.spec.name]):
                 continue
             draw = Draw(self.options.seed, frame.index, a.spec.name, stream)
             if draw.rng().random() < p:
                 counts = extras[a.spec.name]
                 name = "dropped_lidar" if sensor == "lidar" else "dropped_images"
                 counts[name] = counts.get(name, 0.0) + 1.0
-                topic = item.channel.topic
+                touched[a.spec.name].add(topic)
                 self.summary.dropped[topic] = self.summary.dropped.get(topic, 0) + 1
                 return True
         return False
@@ -403,23 +430,28 @@ class DegradePass:
             return None
         return Geometry(model, T)
 
-    def _lidar(
-        self, item: _Item, frame: _Frame, active: list[_Active], stream: str
-    ) -> tuple[_Rewrite | None, bool]:
-        """Return the scan message degraded (None: unchanged). Runs on a worker thread."""
+    def _lidar(self, item: _Item, frame: _Frame, active: list[_Active], stream: str) -> _Result:
+        """Return the scan message degraded by the conditions whose scope holds its
+        LiDAR. Runs on a worker thread."""
         cloud: PointCloud = item.decoded
         original = Scan.of(cloud.data, cloud.fields)
         scan = original
+        mine = [a for a in active if item.channel.topic in self.scope[a.spec.name]]
         geometry: Geometry | None = None
-        if any(a.spec.condition.needs_geometry(a.params) for a in active):
+        if any(a.spec.condition.needs_geometry(a.params) for a in mine):
             geometry = self._geometry(frame, cloud)
         shift = 0
-        for a in active:
+        by = []
+        for a in mine:
             draw = Draw(self.options.seed, frame.index, a.spec.name, stream)
+            before = scan
             scan = a.spec.condition.points(scan, a.params, draw, geometry)
-            shift += a.spec.condition.shift_ns(a.params)
+            moved = a.spec.condition.shift_ns(a.params)
+            shift += moved
+            if scan is not before or moved:
+                by.append(a.spec.name)
         if scan is original and shift == 0:
-            return None, False
+            return _Result(None)
         codec = codec_for(self._schema(item), item.channel)
         msg = codec.read(item.message.data)
         if scan is not original:
@@ -428,7 +460,8 @@ class DegradePass:
             set_stamp(codec, msg, max(0, cloud.timestamp_ns + shift))
         log_time = max(0, item.message.log_time + shift)
         publish = max(0, item.message.publish_time + shift)
-        return _Rewrite((log_time, item.key[1], 0), codec.write(msg), log_time, publish), False
+        rewrite = _Rewrite((log_time, item.key[1], 0), codec.write(msg), log_time, publish)
+        return _Result(rewrite, by=tuple(by))
 
     def _camera_model(self, item: _Item, image: Image, need: str) -> CameraModel:
         """Return the calibration the image's stamp chose; raise when there was none."""
@@ -489,15 +522,13 @@ class DegradePass:
         shape = next((s for c, s in self.shapes if c is scan), None)
         return estimate_distance(scan.xyz, T, model, shape=shape, guide=pixels), False
 
-    def _camera(
-        self, item: _Item, frame: _Frame, active: list[_Active], stream: str
-    ) -> tuple[_Rewrite | None, bool]:
-        """Return the image message degraded (None: unchanged), and whether its distance
-        estimate had no scan. Runs on a worker thread."""
+    def _camera(self, item: _Item, frame: _Frame, active: list[_Active], stream: str) -> _Result:
+        """Return the image message degraded, and whether its distance estimate had no
+        scan. Runs on a worker thread."""
         image: Image = item.decoded
         changing = [a for a in active if a.spec.condition.affects_image(a.params)]
         if not changing:
-            return None, False
+            return _Result(None)
         if not image.compressed:
             check_raw_encoding(item.channel.topic, image.encoding)
         needs_distance = any(a.spec.condition.needs_distance for a in changing)
@@ -513,17 +544,21 @@ class DegradePass:
             assert model is not None
             distance, unpaired = self._distance(item, image, model, need, pixels)
         out = pixels
+        by = []
         for a in changing:
             draw = Draw(self.options.seed, frame.index, a.spec.name, stream)
+            before = out
             out = a.spec.condition.image(out, a.params, draw, distance_m=distance, camera=model)
+            if out is not before:
+                by.append(a.spec.name)
         if out is pixels:
-            return None, unpaired
+            return _Result(None, unpaired)
         codec = codec_for(self._schema(item), item.channel)
         msg = codec.read(item.message.data)
         write_image(codec, msg, image.encoding, out, jpeg_quality=self.options.jpeg_quality)
         message = item.message
         rewrite = _Rewrite(item.key, codec.write(msg), message.log_time, message.publish_time)
-        return rewrite, unpaired
+        return _Result(rewrite, unpaired, tuple(by))
 
     def _drift_edge(self, camera: str) -> tuple[str, str, bool]:
         """Return (parent, child, camera is the parent) of the edge next to the camera on
@@ -548,7 +583,9 @@ class DegradePass:
             )
         return self.parent_of[camera], camera, False
 
-    def _transforms(self, item: _Item, frame: _Frame, active: list[_Active]) -> None:
+    def _transforms(
+        self, item: _Item, frame: _Frame, active: list[_Active], touched: dict[str, set[str]]
+    ) -> None:
         drift = next((a for a in active if a.spec.name == "drift"), None)
         R = drift.spec.condition.rotation(drift.params) if drift is not None else None
         image = frame.clock.decoded
@@ -578,6 +615,7 @@ class DegradePass:
         edit_transforms(codec, msg, edit, static=static)
         self.frame_drifted = True
         self.static_drifted |= static
+        touched["drift"].add(item.channel.topic)
         message = item.message
         self._changed(
             item, _Rewrite(item.key, codec.write(msg), message.log_time, message.publish_time)
@@ -614,7 +652,11 @@ class DegradePass:
         )
 
     def _label(
-        self, frame: _Frame, active: list[_Active], extras: dict[str, dict[str, float]]
+        self,
+        frame: _Frame,
+        active: list[_Active],
+        extras: dict[str, dict[str, float]],
+        touched: dict[str, set[str]],
     ) -> None:
         clock = frame.clock
         decoded = clock.decoded
@@ -625,7 +667,9 @@ class DegradePass:
         )
         label = DegradationLabel(timestamp=timestamp(stamp), frame_index=frame.index)
         for a in active:
-            c = label.conditions.add(name=a.spec.name, severity=a.severity)
+            c = label.conditions.add(
+                name=a.spec.name, severity=a.severity, topics=sorted(touched[a.spec.name])
+            )
             for k, v in {**a.params.label(), **extras[a.spec.name]}.items():
                 c.parameters[k] = v
         t, seq, _ = clock.key

@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from google.protobuf import timestamp_pb2 as google_dot_protobuf_dot_timestamp__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1fmcapfuse/DegradationLabel.proto\x12\x08mcapfuse\x1a\x1fgoogle/protobuf/timestamp.proto\"\xad\x01\n\x14\x44\x65gradationCondition\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x10\n\x08severity\x18\x02 \x01(\x01\x12\x42\n\nparameters\x18\x03 \x03(\x0b\x32..mcapfuse.DegradationCondition.ParametersEntry\x1a\x31\n\x0fParametersEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"\x8a\x01\n\x10\x44\x65gradationLabel\x12-\n\ttimestamp\x18\x01 \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12\x13\n\x0b\x66rame_index\x18\x02 \x01(\r\x12\x32\n\nconditions\x18\x03 \x03(\x0b\x32\x1e.mcapfuse.DegradationConditionb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1fmcapfuse/DegradationLabel.proto\x12\x08mcapfuse\x1a\x1fgoogle/protobuf/timestamp.proto\"\xbd\x01\n\x14\x44\x65gradationCondition\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x10\n\x08severity\x18\x02 \x01(\x01\x12\x42\n\nparameters\x18\x03 \x03(\x0b\x32..mcapfuse.DegradationCondition.ParametersEntry\x12\x0e\n\x06topics\x18\x14 \x03(\t\x1a\x31\n\x0fParametersEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"\x8a\x01\n\x10\x44\x65gradationLabel\x12-\n\ttimestamp\x18\x01 \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12\x13\n\x0b\x66rame_index\x18\x02 \x01(\r\x12\x32\n\nconditions\x18\x03 \x03(\x0b\x32\x1e.mcapfuse.DegradationConditionb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -35,9 +35,9 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_DEGRADATIONCONDITION_PARAMETERSENTRY']._loaded_options = None
   _globals['_DEGRADATIONCONDITION_PARAMETERSENTRY']._serialized_options = b'8\001'
   _globals['_DEGRADATIONCONDITION']._serialized_start=79
-  _globals['_DEGRADATIONCONDITION']._serialized_end=252
-  _globals['_DEGRADATIONCONDITION_PARAMETERSENTRY']._serialized_start=203
-  _globals['_DEGRADATIONCONDITION_PARAMETERSENTRY']._serialized_end=252
-  _globals['_DEGRADATIONLABEL']._serialized_start=255
-  _globals['_DEGRADATIONLABEL']._serialized_end=393
+  _globals['_DEGRADATIONCONDITION']._serialized_end=268
+  _globals['_DEGRADATIONCONDITION_PARAMETERSENTRY']._serialized_start=219
+  _globals['_DEGRADATIONCONDITION_PARAMETERSENTRY']._serialized_end=268
+  _globals['_DEGRADATIONLABEL']._serialized_start=271
+  _globals['_DEGRADATIONLABEL']._serialized_end=409
 # @@protoc_insertion_point(module_scope)

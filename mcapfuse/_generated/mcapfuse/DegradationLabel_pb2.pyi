@@ -10,7 +10,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class DegradationCondition(_message.Message):
-    __slots__ = ("name", "severity", "parameters")
+    __slots__ = ("name", "severity", "parameters", "topics")
     class ParametersEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -21,10 +21,12 @@ class DegradationCondition(_message.Message):
     NAME_FIELD_NUMBER: _ClassVar[int]
     SEVERITY_FIELD_NUMBER: _ClassVar[int]
     PARAMETERS_FIELD_NUMBER: _ClassVar[int]
+    TOPICS_FIELD_NUMBER: _ClassVar[int]
     name: str
     severity: float
     parameters: _containers.ScalarMap[str, float]
-    def __init__(self, name: _Optional[str] = ..., severity: _Optional[float] = ..., parameters: _Optional[_Mapping[str, float]] = ...) -> None: ...
+    topics: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, name: _Optional[str] = ..., severity: _Optional[float] = ..., parameters: _Optional[_Mapping[str, float]] = ..., topics: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class DegradationLabel(_message.Message):
     __slots__ = ("timestamp", "frame_index", "conditions")

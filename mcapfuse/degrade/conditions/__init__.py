@@ -136,6 +136,11 @@ class ConditionSpec:
         """Return the explicit parameters as a dict."""
         return dict(self.options)
 
+    @property
+    def lidar_topics(self) -> tuple[str, ...]:
+        """Return the LiDAR topics the options name (none: every LiDAR degraded)."""
+        return self.condition.lidar_topics(self.option_map)
+
     def physical(self, severity: float) -> Params:
         """Return the physical parameters at `severity` with this spec's options."""
         params: Params = self.condition.physical(severity, self.option_map)

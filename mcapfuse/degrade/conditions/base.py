@@ -33,6 +33,7 @@ __all__ = [
     "U8Image",
     "outside",
     "to_u8",
+    "topic_list",
 ]
 
 F32Array = npt.NDArray[np.float32]
@@ -112,13 +113,22 @@ def _generator(*parts: int | str) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(words))
 
 
+def topic_list(text: str) -> tuple[str, ...]:
+    """Return the topics of a "+"-joined list ("/a/points+/b/points"), in order, or ()
+    when `text` is not one (a part that does not start with "/", or one given twice)."""
+    parts = tuple(part.strip() for part in text.split("+"))
+    if not all(part.startswith("/") for part in parts) or len(set(parts)) != len(parts):
+        return ()
+    return parts
+
+
 @dataclass(frozen=True)
 class Parameter:
     """A parameter a user may set with KEY=VALUE.
 
     `default` None means the severity maps to it; `choices` makes it a word (or, with
-    `topics`, a topic: a name starting with "/"), else a number within [`minimum`,
-    `maximum`].
+    `topics`, one or several topics: names starting with "/", joined by "+", e.g.
+    "/a/points+/b/points"), else a number within [`minimum`, `maximum`].
     """
 
     doc: str
@@ -131,8 +141,8 @@ class Parameter:
     def parse(self, condition: str, key: str, text: str) -> float | str:
         """Return the value of `text`; raise UsageError naming the condition and key."""
         if self.choices:
-            if not (text in self.choices or (self.topics and text.startswith("/"))):
-                topic = " or a topic (/...)" if self.topics else ""
+            if not (text in self.choices or (self.topics and topic_list(text))):
+                topic = " or topics (/a/points+/b/points)" if self.topics else ""
                 raise UsageError(
                     f"condition {condition}: {key}={text!r}; expected one of "
                     f"{', '.join(self.choices)}{topic}"
@@ -195,9 +205,10 @@ class Condition(ABC, Generic[P]):
         """Return (needs a camera, needs a LiDAR) for these explicit options."""
         return self.needs_camera, self.needs_lidar
 
-    def lidar_topic(self, options: Mapping[str, float | str]) -> str | None:
-        """Return the LiDAR topic these explicit options name (None: any, the pass's)."""
-        return None
+    def lidar_topics(self, options: Mapping[str, float | str]) -> tuple[str, ...]:
+        """Return the LiDAR topics these explicit options name (none: every LiDAR the
+        pass degrades)."""
+        return ()
 
     def option(self, options: Mapping[str, float | str], key: str, derived: float) -> float:
         """Return the numeric option `key`, or `derived` (from the severity) when not given."""

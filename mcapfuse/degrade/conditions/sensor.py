@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import ClassVar
 
-from .base import Condition, Parameter, Params, Sensor
+from .base import Condition, Parameter, Params, Sensor, topic_list
 
 __all__ = ["DESYNC", "DROPOUT", "DesyncParams", "DropoutParams"]
 
@@ -34,10 +34,12 @@ class _Dropout(Condition[DropoutParams]):
     Model. Each LiDAR scan and camera image message of a degraded frame is dropped,
     independently, with probability `probability`; calibrations and transforms stay.
 
-    Severity s -> parameters. probability = s. Parameters: probability, sensor (lidar,
-    camera or both; default both; or one LiDAR's topic, e.g. sensor=/lidar_right/points,
-    which is then the LiDAR degraded in a recording of several). The label records what
-    was lost: dropped_lidar and dropped_images, the counts in that frame.
+    Severity s -> parameters. probability = s. Parameters: probability, sensor (lidar:
+    every LiDAR degraded, camera, or both; default both; or the topics of some LiDARs of
+    several, joined by "+", e.g. sensor=/lidar_right/points or
+    sensor=/lidar_left/points+/lidar_right/points: those alone lose scans). The label
+    records what was lost: dropped_lidar and dropped_images, the counts in that frame,
+    and the condition's topics, those that lost a message.
     """
 
     name = "dropout"
@@ -45,7 +47,7 @@ class _Dropout(Condition[DropoutParams]):
         {
             "probability": Parameter("probability a message is lost", minimum=0, maximum=1),
             "sensor": Parameter(
-                "which messages (or one LiDAR's topic)",
+                "which messages (or LiDAR topics joined by +)",
                 "both",
                 choices=("lidar", "camera", "both"),
                 topics=True,
@@ -55,17 +57,16 @@ class _Dropout(Condition[DropoutParams]):
 
     def requires(self, options: Mapping[str, float | str]) -> tuple[bool, bool]:
         sensor = self.choice(options, "sensor")
-        return sensor == "camera", sensor == "lidar" or self.lidar_topic(options) is not None
+        return sensor == "camera", sensor == "lidar" or bool(self.lidar_topics(options))
 
-    def lidar_topic(self, options: Mapping[str, float | str]) -> str | None:
-        sensor = self.choice(options, "sensor")
-        return sensor if sensor.startswith("/") else None
+    def lidar_topics(self, options: Mapping[str, float | str]) -> tuple[str, ...]:
+        return topic_list(self.choice(options, "sensor"))
 
     def physical(self, severity: float, options: Mapping[str, float | str]) -> DropoutParams:
         sensor = self.choice(options, "sensor")
         return DropoutParams(
             probability=self.option(options, "probability", severity),
-            lidar=sensor in ("lidar", "both") or self.lidar_topic(options) is not None,
+            lidar=sensor in ("lidar", "both") or bool(self.lidar_topics(options)),
             camera=sensor in ("camera", "both"),
         )
 
