@@ -37,6 +37,7 @@ from .tasks import (
     brief,
     fingerprint,
     fuse_recording,
+    lidars_of,
     model_digest,
     options_digest,
     recorded,
@@ -196,13 +197,6 @@ def _run(client: Any, plan: _Plan, options: FuseOptions, fleet: FleetOptions, ba
         client.submit(fuse_recording, job, key=f"fuse-{job.name}", retries=retries, pure=False): job
         for job in plan.jobs
     }
-    # A reference's feature tables stay on its worker: the client gathers their
-    # summaries, then only the rows its model's forests are fitted on.
-    tables = {
-        job.name: client.submit(tables_of, f, options.features, key=f"features-{job.name}")
-        for f, job in passes.items()
-        if plan.fit and job.name in plan.references
-    }
     # The client gathers each pass's brief result; a deferred pass's frames stay on its
     # worker until the task that writes its output takes them.
     briefs = {
@@ -222,7 +216,8 @@ def _run(client: Any, plan: _Plan, options: FuseOptions, fleet: FleetOptions, ba
             batch.finished(result)
     if not plan.fit or not deferred:
         return
-    model_sha = _fit(client, plan, tables, options, batch)
+    references = {job.name: f for f, job in passes.items() if job.name in plan.references}
+    model_sha = _fit(client, plan, references, options, batch)
     scoring = {}
     for future, job in deferred:
         if model_sha is None:
@@ -238,14 +233,24 @@ def _run(client: Any, plan: _Plan, options: FuseOptions, fleet: FleetOptions, ba
 
 
 def _fit(
-    client: Any, plan: _Plan, tables: dict[str, Any], options: FuseOptions, batch: Batch
+    client: Any, plan: _Plan, passes: dict[str, Any], options: FuseOptions, batch: Batch
 ) -> str | None:
     """Fit the fleet's model on the reference passes that succeeded; return its digest.
 
-    Gathers each reference's drive summaries first, then the rows `sample_counts`
-    gives each: what `fit_reference` fits on the same tables.
+    A reference's feature tables stay on its worker. The client gathers each one's
+    per-LiDAR features first (a rig of several LiDARs: the same columns for every
+    drive, in first-seen order, as `train` joins them), then its drive summaries, then
+    the rows `sample_counts` gives each: what `fit_reference` fits on the same tables.
     """
-    refs = [name for name in plan.references if name in tables]
+    refs = [name for name in plan.references if name in passes]
+    found = _results(
+        refs, {n: client.submit(lidars_of, passes[n], key=f"lidars-{n}") for n in refs}
+    )
+    lidars = tuple(dict.fromkeys(f for n in refs for f in found.get(n, ())))
+    tables = {
+        n: client.submit(tables_of, passes[n], options.features, lidars, key=f"features-{n}")
+        for n in refs
+    }
     summaries = _results(
         refs, {n: client.submit(summaries_of, tables[n], key=f"summaries-{n}") for n in refs}
     )
@@ -272,6 +277,7 @@ def _fit(
         contamination=options.contamination,
         deviation=options.deviation,
         summary={"fleet": plan.provenance},
+        lidars=lidars,
     )
     save_model(model, plan.model)
     recordings = len({s.recording for s in flat})

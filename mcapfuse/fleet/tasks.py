@@ -22,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .. import __version__
+from ..anomaly.features import lidar_features
 from ..console import set_quiet
 from ..convert import ConvertOptions, convert
 from ..errors import McapfuseError
@@ -43,6 +44,7 @@ __all__ = [
     "convert_recording",
     "fingerprint",
     "fuse_recording",
+    "lidars_of",
     "model_digest",
     "options_digest",
     "recorded",
@@ -175,16 +177,31 @@ def _deferred(result: Done) -> tuple[FuseSummary, Unscored]:
     return summary, summary.unscored
 
 
-def tables_of(result: Done | Failure, feature_set: str) -> list[CameraTable] | Failure:
-    """Return the feature tables of a deferred pass's frames, as `train` reads them."""
-    if isinstance(result, Failure):
-        return result
+def _cameras(result: Done) -> list[CameraFrames]:
+    """Return a deferred pass's frames by camera, as `train` reads a fused file's."""
     _, unscored = _deferred(result)
-    cameras = [
+    return [
         CameraFrames(camera, sorted((f.row for f in frames), key=lambda r: r["frame_index"]))
         for camera, frames in sorted(unscored.frames.items())
     ]
-    return camera_tables(result.name, cameras, feature_set)
+
+
+def lidars_of(result: Done | Failure) -> list[str] | Failure:
+    """Return the per-LiDAR features of a deferred pass's frames (none with one LiDAR;
+    `lidar_features`): what the client joins over the references before the tables."""
+    if isinstance(result, Failure):
+        return result
+    return list(lidar_features([r for c in _cameras(result) for r in c.metrics]))
+
+
+def tables_of(
+    result: Done | Failure, feature_set: str, lidars: tuple[str, ...] = ()
+) -> list[CameraTable] | Failure:
+    """Return the feature tables of a deferred pass's frames, as `train` reads them:
+    the features of `feature_set`, then the per-LiDAR features `lidars`."""
+    if isinstance(result, Failure):
+        return result
+    return camera_tables(result.name, _cameras(result), feature_set, lidars)
 
 
 def summaries_of(tables: list[CameraTable] | Failure) -> list[DriveSummary] | Failure:
