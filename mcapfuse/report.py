@@ -11,7 +11,7 @@ import csv
 import io
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypedDict
@@ -38,6 +38,7 @@ __all__ = [
     "ReportOptions",
     "Summary",
     "format_tables",
+    "lidar_entries",
     "message_fields",
     "read_fused",
     "report",
@@ -274,11 +275,31 @@ class FusedRecording:
     """What a fused file says per frame: metrics and verdicts per camera, ground truth.
 
     `labels` maps a degraded frame's time (ns) to {condition: severity}; empty when the
-    recording was not made by `mcapfuse degrade`.
+    recording was not made by `mcapfuse degrade`. `lidars` are the entries of each
+    LiDAR in the summary record (`lidar_entries`; empty in a file fused before them).
     """
 
     cameras: list[CameraFrames]
     labels: dict[int, dict[str, float]] = field(default_factory=dict)
+    lidars: dict[str, Any] = field(default_factory=dict)
+
+
+def lidar_entries(record: Mapping[str, str], path: Location) -> dict[str, Any]:
+    """Return the entries of each LiDAR in a mcapfuse.summary record (its keys that are
+    topics, "/..."; the others are camera names), decoded: {topic: {"deskew": {...}}}.
+
+    Raises RecordingError for an entry that is not JSON.
+    """
+    out = {}
+    for key, text in sorted(record.items()):
+        if key.startswith("/"):
+            try:
+                out[key] = json.loads(text)
+            except ValueError:
+                raise RecordingError(
+                    f"{path}: its mcapfuse.summary record's entry {key} is not JSON"
+                ) from None
+    return out
 
 
 _ROW_SCHEMAS = ("mcapfuse.FusionMetrics", "mcapfuse.AnomalyScore", "mcapfuse.ObjectMetrics")
@@ -290,6 +311,7 @@ def read_fused(path: Location | str) -> FusedRecording:
     Only those channels are decoded (the images and scans beside them are not). Raises
     RecordingError when the file holds no /fusion/<camera>/metrics channel.
     """
+    from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
 
     from .messages import GROUND_TRUTH_TOPIC
@@ -314,6 +336,11 @@ def read_fused(path: Location | str) -> FusedRecording:
                 and c.topic.startswith("/fusion/")
             )
         ]
+        f.seek(0)
+        lidars: dict[str, Any] = {}
+        for record in make_reader(f).iter_metadata():
+            if record.name == "mcapfuse.summary":
+                lidars = lidar_entries(record.metadata, path)
         f.seek(0)
         for schema, channel, message in messages_in_order(f, path, topics=topics):
             decoder = factory.decoder_for(channel.message_encoding, schema)
@@ -343,7 +370,7 @@ def read_fused(path: Location | str) -> FusedRecording:
         cam.metrics.sort(key=lambda r: r["frame_index"])
         cam.anomaly.sort(key=lambda r: r["frame_index"])
         cam.objects.sort(key=lambda r: r["frame_index"])
-    return FusedRecording([cams[k] for k in sorted(cams)], labels)
+    return FusedRecording([cams[k] for k in sorted(cams)], labels, lidars)
 
 
 def _rows(pairs: Sequence[tuple[str, str]]) -> str:
@@ -375,8 +402,9 @@ def _rule_text(table3: AnomalyTable) -> str:
     return f"{rule}; fitted on {fitted}"
 
 
-def format_tables(summary: Summary) -> str:
-    """Return the terminal tables of a summary."""
+def format_tables(summary: Summary, lidars: Mapping[str, Any] | None = None) -> str:
+    """Return the terminal tables of a summary, then the de-skew of each LiDAR in
+    `lidars` (`FusedRecording.lidars`)."""
     blocks = []
     for camera, s in summary.items():
         c = s["coverage"]
@@ -427,7 +455,26 @@ def format_tables(summary: Summary) -> str:
             )
         if "objects" in s:
             blocks.append(format_objects(camera, s["objects"]))
+    deskew = _format_deskew(lidars or {})
+    if deskew:
+        blocks.append(deskew)
     return "\n\n".join(blocks)
+
+
+def _format_deskew(lidars: Mapping[str, Any]) -> str:
+    """Return the terminal block of each LiDAR's de-skew ("" when none is recorded)."""
+    rows = []
+    modes = set()
+    for topic, entry in lidars.items():
+        d = entry.get("deskew")
+        if not isinstance(d, dict):
+            continue
+        modes.add(str(d.get("mode", "")))
+        text = f"{d.get('deskewed', 0)} of {d.get('paired', 0)} paired scans moved"
+        rows.append((topic, text + (f"; {d['note']}" if d.get("note") else "")))
+    if not rows:
+        return ""
+    return f"de-skew per LiDAR (--deskew {', '.join(sorted(modes))})\n" + _rows(rows)
 
 
 def _format_lidars(camera: str, tables: Sequence[LidarTable]) -> str:
@@ -561,9 +608,10 @@ def write_plot(cameras: Sequence[CameraFrames], summary: Summary, path: Location
     plt.close(fig)
 
 
-def report_json(summary: Summary) -> str:
-    """Return the summary as JSON text (same numbers as the tables)."""
-    return json.dumps(summary, indent=2, sort_keys=True)
+def report_json(summary: Summary, lidars: Mapping[str, Any] | None = None) -> str:
+    """Return the summary as JSON text (same numbers as the tables), with each LiDAR's
+    entry of `lidars` under its topic, as the summary record has them."""
+    return json.dumps({**summary, **(lidars or {})}, indent=2, sort_keys=True)
 
 
 #: `ReportOptions.csv` that asks for the CSV text alone (`mcapfuse report --csv -`).
@@ -611,9 +659,11 @@ def report(path: Location | str, options: ReportOptions = ReportOptions()) -> Re
 
     Raises RecordingError when `path` is not a fused file; nothing is written then.
     """
-    cameras = read_fused(path).cameras
+    fused = read_fused(path)
+    cameras = fused.cameras
     summary = summarise(cameras)
-    text = report_json(summary) if options.json else format_tables(summary)
+    lidars = fused.lidars
+    text = report_json(summary, lidars) if options.json else format_tables(summary, lidars)
     rows = None
     if options.csv is not None:
         rows = write_csv(cameras)

@@ -133,6 +133,7 @@ def fuse(
             records: dict[str, dict[str, str]] = {}
             if not defer_scores:  # else write_scores writes the records, in the same order
                 tables = summary_tables(fuser.fused, fuser.scored)
+                tables.update(fuser.deskew.records(disc.lidar_topics))
                 records = run_records(tables, run_record, metadata)
             finish_output(writer, rec, records, copy_records=copy_messages)
     _warn_about(rec.path, fuser, options)

@@ -473,7 +473,7 @@ class FusePass:
     def unscored(self, run: dict[str, str]) -> Unscored:
         """Return what scoring this pass's frames needs (see `write_scores`)."""
         topics = {camera: s.image_topic for camera, s in self.summary.items()}
-        return Unscored(self.fused, topics, run)
+        return Unscored(self.fused, topics, run, self.deskew.records(self.lidar_topics))
 
     def score_anomalies(self) -> None:
         """Fit (or apply) the anomaly model per camera and write its verdicts (see write_scores)."""

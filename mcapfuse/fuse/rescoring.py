@@ -22,7 +22,7 @@ from ..errors import RecordingError
 from ..messages import FusionMetrics
 from ..recording.read import messages_in_order, open_binary, read_summary, resolve_input
 from ..recording.writer import McapOutput, check_output
-from ..report import message_fields
+from ..report import lidar_entries, message_fields
 from ..storage import Location, location
 from .contract import EVENTS_TOPIC, ZSTD_LEVEL, output_topics
 from .results import CameraSummary, FusedFrame, FuseOptions, Unscored
@@ -44,10 +44,13 @@ class RescoreSummary:
     anomalies: dict[str, int]
 
 
-def _records(f: Any, path: Location) -> tuple[dict[str, str], dict[str, dict[str, str]], int]:
+def _records(
+    f: Any, path: Location
+) -> tuple[dict[str, str], dict[str, dict[str, str]], int, dict[str, str]]:
     """Return a fused file's mcapfuse.run record, the records after it (a fleet's), in
-    order, and how many records come before its mcapfuse.summary (the input's own, which
-    may hold a run record of `convert`); RecordingError when it is not a fused output."""
+    order, how many records come before its mcapfuse.summary (the input's own, which
+    may hold a run record of `convert`), and that summary record; RecordingError when it
+    is not a fused output."""
     f.seek(0)
     records = [(r.name, dict(r.metadata)) for r in make_reader(f).iter_metadata()]
     f.seek(0)
@@ -60,7 +63,7 @@ def _records(f: Any, path: Location) -> tuple[dict[str, str], dict[str, dict[str
     at = runs[-1]
     if records[at - 1][0] != SUMMARY_RECORD:
         raise RecordingError(f"{path}: its {RUN_RECORD} record does not follow its summary")
-    return records[at][1], dict(records[at + 1 :]), at - 1
+    return records[at][1], dict(records[at + 1 :]), at - 1, records[at - 1][1]
 
 
 def _options(
@@ -138,7 +141,8 @@ def _rescore(
     """Rescore `path` into `out` (which may be `path`: the new file replaces it)."""
     with open_binary(path) as f:
         summary = read_summary(f, path)
-        run, after, kept = _records(f, path)
+        run, after, kept, old = _records(f, path)
+        lidars = lidar_entries(old, path)  # the pass's, kept: rescoring moves no point
         try:
             cameras: dict[str, str] = json.loads(run["cameras"])
         except ValueError as err:
@@ -155,7 +159,7 @@ def _rescore(
         writer.copy_recording(path, summary, drop_topics=drop, keep_metadata=kept)
         unscored = Unscored(frames, cameras, run)
         scored = score_anomalies(writer, unscored, options, loaded, cams)
-        tables = summary_tables(frames, scored)
+        tables = {**summary_tables(frames, scored), **lidars}
         for name, record in run_records(tables, run, after).items():
             writer.metadata(name, record)
     return RescoreSummary(

@@ -121,18 +121,21 @@ class Unscored:
     """What `write_scores` needs to finish a pass run with `fuse(defer_scores=True)`.
 
     `frames` are each camera's fused frames in order, `image_topics` each camera's
-    image topic, `run` the mcapfuse.run record the finished file gets. Picklable, so
-    the pass and the scoring may run in different processes.
+    image topic, `run` the mcapfuse.run record the finished file gets, `lidars` the
+    summary record's entry of each LiDAR (by topic: its de-skew). Picklable, so the pass
+    and the scoring may run in different processes.
     """
 
     frames: dict[str, list[FusedFrame]]
     image_topics: dict[str, str]
     run: dict[str, str]
+    lidars: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
 class FuseSummary:
-    """What a fuse pass did; `tables` is the mcapfuse.summary record (Tables 2 and 3).
+    """What a fuse pass did; `tables` is the mcapfuse.summary record (Tables 2 and 3 by
+    camera name, each LiDAR's entry by its topic).
 
     `unscored` is set by a pass with deferred scores (and `tables` is empty then).
     """

@@ -230,7 +230,7 @@ def write_scores(
     with McapOutput(out, compression=options.compression, zstd_level=ZSTD_LEVEL) as writer:
         writer.copy_recording(partial, records)
         scored = score_anomalies(writer, unscored, options, model, cams)
-        tables = summary_tables(unscored.frames, scored)
+        tables = {**summary_tables(unscored.frames, scored), **unscored.lidars}
         for name, record in run_records(tables, unscored.run, metadata).items():
             writer.metadata(name, record)
     return replace(summary, output=out, cameras=cams, tables=tables, unscored=None)

@@ -11,6 +11,7 @@ the circle, whose chords the tree interpolates linearly); de-skewing must return
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -224,9 +225,11 @@ def _write(
     fields: list[tuple[str, int]],
     *,
     moving: bool = True,
+    second: tuple[list[npt.NDArray[np.float32]], list[tuple[str, int]]] | None = None,
 ) -> Path:
     """Write the rig: /tf (world -> lidar at 10 Hz from the straight trajectory, lidar ->
-    cam static), scans on /lidar/points, images on /cam/image 20 ms after them."""
+    cam static), scans on /lidar/points, images on /cam/image 20 ms after them; `second`
+    (clouds, fields): a second LiDAR's scans on /lidar2/points, in the same frame."""
     image = _texture()
     tfs = tf_samples(straight, 0.0, 10, FRAMES * 0.1 + 0.5)
     with McapOutput(path) as w:
@@ -254,25 +257,13 @@ def _write(
                 )
             )
             w.write("/tf", msg, tf.timestamp_ns)
-        stride = sum(size for _, size in fields)
-        for i, cloud in enumerate(clouds):
+        lidars = [("/lidar/points", clouds, fields)]
+        if second is not None:
+            lidars.append(("/lidar2/points", *second))
+        for i in range(len(clouds)):
             t = BASE_NS + i * 10**8
-            offsets = np.cumsum([0] + [size for _, size in fields])
-            types = {4: PackedElementField.FLOAT32, 8: PackedElementField.FLOAT64}
-            w.write(
-                "/lidar/points",
-                PointCloud(
-                    timestamp=timestamp(t),
-                    frame_id="lidar",
-                    point_stride=stride,
-                    data=cloud.tobytes(),
-                    fields=[
-                        PackedElementField(name=n, offset=int(o), type=types[size])
-                        for (n, size), o in zip(fields, offsets, strict=False)
-                    ],
-                ),
-                t,
-            )
+            for topic, topic_clouds, topic_fields in lidars:
+                w.write(topic, _cloud(topic_clouds[i], topic_fields, t), t)
             t_img = t + IMAGE_DELAY_NS
             w.write(
                 "/cam/image",
@@ -294,6 +285,23 @@ def _write(
                 t_img,
             )
     return path
+
+
+def _cloud(cloud: npt.NDArray[np.float32], fields: list[tuple[str, int]], t: int) -> PointCloud:
+    """Return a PointCloud of frame "lidar" stamped t: `cloud`'s columns are `fields`
+    (name, bytes: 4 float32, 8 float64)."""
+    offsets = np.cumsum([0] + [size for _, size in fields])
+    types = {4: PackedElementField.FLOAT32, 8: PackedElementField.FLOAT64}
+    return PointCloud(
+        timestamp=timestamp(t),
+        frame_id="lidar",
+        point_stride=sum(size for _, size in fields),
+        data=cloud.tobytes(),
+        fields=[
+            PackedElementField(name=n, offset=int(o), type=types[size])
+            for (n, size), o in zip(fields, offsets, strict=False)
+        ],
+    )
 
 
 def _metrics(path: Path) -> list[Any]:
@@ -426,3 +434,77 @@ def test_without_ego_motion_nothing_moves_and_on_says_so(
     err = capsys.readouterr().err
     assert err.count("no ego motion") == 1 and "nothing moved" in err
     assert not any(m.deskew_applied for m in _metrics(out))
+
+
+def _summary_record(path: Path) -> dict[str, Any]:
+    """Return the mcapfuse.summary record of a fused file, each value decoded."""
+    with path.open("rb") as f:
+        (record,) = [r for r in make_reader(f).iter_metadata() if r.name == "mcapfuse.summary"]
+    return {k: json.loads(v) for k, v in record.metadata.items()}
+
+
+def test_the_summary_record_says_which_lidars_were_deskewed_and_why_not(
+    rig: dict[str, Any], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Two LiDARs, auto: /lidar/points has Velodyne times (its 3 scans moved),
+    /lidar2/points the legacy Ouster `t` of no known type (none moved, and why, as the
+    warning says it). The summary record has an entry per LiDAR under its topic, the
+    report prints it, and rescore keeps it."""
+    from mcapfuse.fuse import rescore
+    from mcapfuse.report import ReportOptions, report
+
+    root: Path = rig["root"]
+    times = sweep_times_ns(rig["scan"]) / 1e9
+    timed = [np.column_stack([s, times]).astype(np.float32) for s in rig["skewed"]]
+    xyz = [("x", 4), ("y", 4), ("z", 4)]
+    path = _write(root / "two.mcap", timed, [*xyz, ("time", 4)], second=(timed, [*xyz, ("t", 4)]))
+    out = root / "two-fused.mcap"
+    assert main(["fuse", str(path), "-o", str(out), "--workers", "1"]) == 0
+    (warning,) = [line for line in capsys.readouterr().err.splitlines() if "/lidar2" in line]
+    note = "per-point time field 't' (float32) is of no known convention"
+    assert note in warning
+    record = _summary_record(out)
+    assert set(record) == {"cam", "/lidar/points", "/lidar2/points"}
+    assert record["/lidar/points"] == {
+        "deskew": {"mode": "auto", "paired": FRAMES, "deskewed": FRAMES, "note": ""}
+    }
+    second = record["/lidar2/points"]["deskew"]
+    assert (second["paired"], second["deskewed"]) == (FRAMES, 0)
+    assert note in second["note"] and warning.endswith(second["note"])
+    text = report(out).text
+    assert "de-skew per LiDAR (--deskew auto)" in text
+    assert f"/lidar/points   {FRAMES} of {FRAMES} paired scans moved\n" in text
+    assert f"/lidar2/points  0 of {FRAMES} paired scans moved; {second['note']}" in text
+    as_json = json.loads(report(out, ReportOptions(json=True)).text)
+    assert as_json["/lidar2/points"] == record["/lidar2/points"]
+    rescored = root / "two-rescored.mcap"
+    rescore(out, rescored)
+    again = _summary_record(rescored)
+    assert {k: v for k, v in again.items() if k.startswith("/")} == {
+        k: v for k, v in record.items() if k.startswith("/")
+    }
+
+
+@pytest.mark.parametrize(
+    ("deskew", "moving", "why"),
+    [("off", True, "--deskew off"), ("auto", False, "no ego motion"), ("on", False, "no ego")],
+)
+def test_the_summary_record_says_why_nothing_moved(
+    rig: dict[str, Any], deskew: str, moving: bool, why: str
+) -> None:
+    """Off, and no ego motion on /tf (auto quietly, on with its warning): 0 of 3 moved,
+    and why."""
+    root: Path = rig["root"]
+    times = sweep_times_ns(rig["scan"]) / 1e9
+    timed = [np.column_stack([s, times]).astype(np.float32) for s in rig["skewed"]]
+    path = _write(
+        root / f"still-{deskew}.mcap",
+        timed,
+        [("x", 4), ("y", 4), ("z", 4), ("time", 4)],
+        moving=moving,
+    )
+    out = root / f"still-{deskew}-fused.mcap"
+    fuse(path, out, FuseOptions(workers=1, deskew=deskew, force=True))
+    entry = _summary_record(out)["/lidar/points"]["deskew"]
+    assert (entry["mode"], entry["paired"], entry["deskewed"]) == (deskew, FRAMES, 0)
+    assert entry["note"].startswith(why), entry
