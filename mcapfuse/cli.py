@@ -785,7 +785,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     _add_discovery(
         g,
-        lidar="the point cloud topic (default: the only one)",
+        lidar="the one point cloud topic to degrade (default: every one)",
         lidars=False,
         camera="an image topic to degrade (repeat; default all; the first is the frame clock)",
         calibration=False,
