@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -381,6 +382,50 @@ def test_workers_without_shared_memory_give_identical_bytes(
     fuse(converted, a, FuseOptions(workers=1))
     fuse(converted, b, FuseOptions(workers=2))
     assert made, "the pass never asked for shared memory"
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_frames_fused_here_while_the_workers_start_give_identical_bytes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Until a worker has started, the main process fuses the frames itself; held back
+    for the first 3 of drive 0052's 40 frames here, then the workers take the others:
+    the same bytes as one worker, and both kinds of frames seen."""
+    from mcapfuse import transfer
+    from mcapfuse.fuse import pool
+
+    require(DRIVE_0052)
+    converted = tmp_path / "in.mcap"
+    convert(DRIVE_0052, converted, ConvertOptions(cameras=("02",)))
+    here = 0
+    held = threading.Event()
+    fuse_here, start = pool._fuse_or_skip, pool.FramePool._start
+
+    def counted(task: Any) -> Any:
+        nonlocal here
+        here += 1
+        if here == 3:
+            held.set()
+        return fuse_here(task)
+
+    def late(self: Any) -> None:
+        held.wait(timeout=60)  # not forever: a pool that never fuses here must still end
+        start(self)
+
+    sent: list[int] = []
+    share = transfer.PayloadSlots.put
+
+    def put(self: Any, *args: Any) -> Any:
+        sent.append(1)
+        return share(self, *args)
+
+    monkeypatch.setattr(pool, "_fuse_or_skip", counted)
+    monkeypatch.setattr(pool.FramePool, "_start", late)
+    monkeypatch.setattr(transfer.PayloadSlots, "put", put)
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    fuse(converted, b, FuseOptions(workers=2))
+    assert here >= 3 and sent, f"{here} frames fused here, {len(sent)} sent to the workers"
+    fuse(converted, a, FuseOptions(workers=1))
     assert a.read_bytes() == b.read_bytes()
 
 

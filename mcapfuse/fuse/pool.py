@@ -5,6 +5,11 @@ process with one worker) and hands the results back in submission order, at most
 `2 * workers` frames in flight. A frame's image bytes and scan go to the worker
 through shared memory when there is room (mcapfuse.transfer), and its serialised
 messages come back the same way; otherwise through the pool's pipe.
+
+The pool's first worker takes a second or more to start (the forkserver imports the
+fusion modules first: ~1.3 s of CPU), and the pass would wait for it with a core idle:
+a thread starts the workers instead, and until one has started the pool fuses the
+frames in this process, as with one worker (the same bytes, whichever process fuses).
 """
 
 from __future__ import annotations
@@ -61,6 +66,10 @@ def _exit_with_parent() -> None:
 _frames_done = itertools.count(1)  # in this process
 
 
+def _started() -> None:
+    """Do nothing, in a worker: the task that tells the pool a worker has started."""
+
+
 def _fuse_or_skip(task: FrameTask) -> FrameResult | str:
     """Run fuse_frame; return the reason instead when the frame's data is bad.
 
@@ -114,8 +123,9 @@ _NO_POINTS = np.zeros((0, 3), np.float32)  # what a task sent through shared mem
 class FramePool(Generic[TagT]):
     """Frames being fused, each with a tag (what the pass needs back with its result).
 
-    With `workers` > 1 a forkserver process pool fuses them; with 1, `submit` fuses in
-    this process. `close` shuts the pool down and removes the shared memory.
+    With `workers` > 1 a forkserver process pool fuses them (once a worker has started;
+    the frames before, this process fuses); with 1, `submit` fuses in this process.
+    `close` shuts the pool down and removes the shared memory.
     """
 
     def __init__(self, workers: int) -> None:
@@ -124,10 +134,28 @@ class FramePool(Generic[TagT]):
         self.window = 2 * workers
         # Frames submitted, in order: the tag, its job, its shared-memory slot if any.
         self.inflight: deque[tuple[TagT, Future[Any] | FrameResult | str, int | None]] = deque()
+        # Set once a worker has started, or the pool could not start one (`_start_error`).
+        self.started = threading.Event()
+        self._start_error: BaseException | None = None
+        self._starter: threading.Thread | None = None
         if workers > 1:
             ctx = multiprocessing.get_context("forkserver")
             ctx.set_forkserver_preload(["mcapfuse.fusion.frame"])
             self.pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker)
+            self._starter = threading.Thread(target=self._start, name="pool-start", daemon=True)
+            self._starter.start()
+
+    def _start(self) -> None:
+        """Start a worker and wait until it runs a task (in a thread: see the module's
+        docstring); then set `started`. Pools start their workers on the first submit,
+        which waits for the forkserver's imports."""
+        assert self.pool is not None
+        try:
+            self.pool.submit(_started).result()
+        except BaseException as err:  # raised by the next submit, in the pass's thread
+            self._start_error = err
+        finally:
+            self.started.set()
 
     @property
     def parallel(self) -> bool:
@@ -138,15 +166,19 @@ class FramePool(Generic[TagT]):
         """Stop the workers (dropping frames not started) and remove the shared memory."""
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=True)
+        if self._starter is not None:
+            self._starter.join()
         self.slots.close()
 
     def submit(self, tag: TagT, task: FrameTask, scans: tuple[PointCloud, ...]) -> None:
         """Start fusing `task`, whose points are those of `scans` (one per LiDAR scan of
         the task, sent through shared memory when there is room for them and the image's
-        bytes)."""
+        bytes); in this process while no worker has started yet."""
         job: Future[Any] | FrameResult | str  # Future of what _fuse_shared or _fuse_or_skip return
         slot = None
-        if self.pool is None:
+        if self._start_error is not None:
+            raise self._start_error
+        if self.pool is None or not self.started.is_set():
             job = _fuse_or_skip(task)
         elif (shared := self.slots.put(task.image.data, *(s.data for s in scans))) is not None:
             slot, payload = shared
