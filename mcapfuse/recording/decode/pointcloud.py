@@ -83,6 +83,7 @@ def _unpack_points(
 ) -> tuple[npt.NDArray[np.float32], tuple[str, ...]]:
     """Return the (height*width, k) float32 columns of packed points, and their names.
 
+    The columns may be a read-only view of `data` (see below), never to be written.
     Each field is read as a strided view over `data` (no loop over points); rows start
     every `row_step` bytes, points every `point_step` bytes within a row.
     """
@@ -117,10 +118,11 @@ def _unpack_points(
     ):
         # Little-endian float32 fields on 4-byte boundaries (KITTI's x, y, z, intensity;
         # most drivers'): the points as rows of words, and the fields' columns taken in
-        # one copy (2 to 4x faster than a strided copy per field).
+        # one copy (2 to 4x faster than a strided copy per field), or none when every
+        # word is a column (KITTI's): a read-only view of `data`, which is as large.
         cols = [offset // 4 for _, offset, _ in chosen]
         rows = np.frombuffer(data, _F4, count=n_points * words).reshape(n_points, words)
-        columns = rows.copy() if cols == list(range(words)) else rows[:, cols]
+        columns = rows if cols == list(range(words)) else rows[:, cols]
         return columns.astype(np.float32, copy=False), tuple(name for name, _, _ in chosen)
     out = np.empty((height, width, len(chosen)), dtype=np.float32)
     if n_points:
@@ -198,8 +200,10 @@ def foxglove_point_cloud(msg: Any, topic: str, log_time_ns: int) -> PointCloud:
         q = unit_quaternion(topic, o.x, o.y, o.z, o.w)
         t = np.array([p.x, p.y, p.z], dtype=np.float64)
         if np.any(t != 0) or q[3] != 1.0:
-            # The points are given in the pose's frame; move them into frame_id.
+            # The points are given in the pose's frame; move them into frame_id (in a
+            # copy: `points` may be a read-only view of the message's bytes).
             xyz = points[:, :3].astype(np.float64)
+            points = points.copy()
             points[:, :3] = xyz @ rotation_from_quaternion(q).T + t
     stamp_ns = or_log_time(foxglove_time_ns(msg.timestamp), log_time_ns)
     times = _point_times(
