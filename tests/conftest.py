@@ -111,6 +111,23 @@ def copy_raw_drive(root: Path, frames: int = 4, sensors: tuple[str, ...] | None 
 
 
 @pytest.fixture
+def workers_from_the_start(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Make every pass with a pool wait for its first worker before its first frame, so
+    the workers fuse every frame (a pass fuses frames in its own process until a worker
+    has started, mcapfuse.fuse.pool): tests of what crosses to the workers need that."""
+    from mcapfuse.fuse import pool
+
+    init = pool.FramePool.__init__
+
+    def waiting(self: pool.FramePool[object], workers: int) -> None:
+        init(self, workers)
+        if self.parallel:  # one worker: no pool to wait for
+            self.started.wait()
+
+    monkeypatch.setattr(pool.FramePool, "__init__", waiting)
+
+
+@pytest.fixture
 def small_raw_drive(tmp_path: Path) -> Path:
     """A copy of frames 0-3 of drive 0052 (image_00, image_02, velodyne) with its calibration."""
     return copy_raw_drive(tmp_path)

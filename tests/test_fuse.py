@@ -178,6 +178,7 @@ def test_odometry_metrics_equal_p2_tr(small_odometry: Path, tmp_path: Path) -> N
     assert all(12.0 < m.coverage_pct < 20.0 for m in metrics)
 
 
+@pytest.mark.usefixtures("workers_from_the_start")
 @pytest.mark.parametrize(("compressed", "padded"), [(False, True), (True, False)])
 def test_ros2_bag_gives_the_same_numbers(tmp_path: Path, compressed: bool, padded: bool) -> None:
     require(DRIVE_0052)
@@ -213,6 +214,7 @@ def test_ros2_bag_gives_the_same_numbers(tmp_path: Path, compressed: bool, padde
     assert parallel.read_bytes() == out.read_bytes()
 
 
+@pytest.mark.usefixtures("workers_from_the_start")
 def test_ring_field_reaches_the_alignment(tmp_path: Path) -> None:
     """A PointCloud2 with a uint16 ring field, points in firing order across the rings
     (issue 17): the alignment walks KITTI's lasers (every point on one), through the
@@ -363,6 +365,7 @@ def test_sidecar_holds_only_new_channels(converted: Path, tmp_path: Path) -> Non
     assert topics and all(t.startswith("/fusion/") for t in topics)
 
 
+@pytest.mark.usefixtures("workers_from_the_start")
 def test_workers_give_identical_bytes(converted: Path, tmp_path: Path) -> None:
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     fuse(converted, a, FuseOptions(workers=1))
@@ -370,6 +373,7 @@ def test_workers_give_identical_bytes(converted: Path, tmp_path: Path) -> None:
     assert a.read_bytes() == b.read_bytes()
 
 
+@pytest.mark.usefixtures("workers_from_the_start")
 def test_workers_without_shared_memory_give_identical_bytes(
     converted: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

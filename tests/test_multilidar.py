@@ -320,6 +320,7 @@ def test_a_model_trained_on_a_rig_carries_each_lidars_features(tmp_path: Path) -
     assert not any(v.is_anomaly for v in scores[:8]), [list(v.reasons) for v in scores[:8]]
 
 
+@pytest.mark.usefixtures("workers_from_the_start")
 def test_two_workers_write_the_bytes_of_one(tmp_path: Path) -> None:
     """Several scans a frame go to the workers through shared memory: the output of two
     workers is that of one, byte for byte."""
