@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -177,6 +178,7 @@ def test_odometry_metrics_equal_p2_tr(small_odometry: Path, tmp_path: Path) -> N
     assert all(12.0 < m.coverage_pct < 20.0 for m in metrics)
 
 
+@pytest.mark.usefixtures("workers_from_the_start")
 @pytest.mark.parametrize(("compressed", "padded"), [(False, True), (True, False)])
 def test_ros2_bag_gives_the_same_numbers(tmp_path: Path, compressed: bool, padded: bool) -> None:
     require(DRIVE_0052)
@@ -212,6 +214,7 @@ def test_ros2_bag_gives_the_same_numbers(tmp_path: Path, compressed: bool, padde
     assert parallel.read_bytes() == out.read_bytes()
 
 
+@pytest.mark.usefixtures("workers_from_the_start")
 def test_ring_field_reaches_the_alignment(tmp_path: Path) -> None:
     """A PointCloud2 with a uint16 ring field, points in firing order across the rings
     (issue 17): the alignment walks KITTI's lasers (every point on one), through the
@@ -362,6 +365,7 @@ def test_sidecar_holds_only_new_channels(converted: Path, tmp_path: Path) -> Non
     assert topics and all(t.startswith("/fusion/") for t in topics)
 
 
+@pytest.mark.usefixtures("workers_from_the_start")
 def test_workers_give_identical_bytes(converted: Path, tmp_path: Path) -> None:
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     fuse(converted, a, FuseOptions(workers=1))
@@ -369,6 +373,7 @@ def test_workers_give_identical_bytes(converted: Path, tmp_path: Path) -> None:
     assert a.read_bytes() == b.read_bytes()
 
 
+@pytest.mark.usefixtures("workers_from_the_start")
 def test_workers_without_shared_memory_give_identical_bytes(
     converted: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -381,6 +386,50 @@ def test_workers_without_shared_memory_give_identical_bytes(
     fuse(converted, a, FuseOptions(workers=1))
     fuse(converted, b, FuseOptions(workers=2))
     assert made, "the pass never asked for shared memory"
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_frames_fused_here_while_the_workers_start_give_identical_bytes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Until a worker has started, the main process fuses the frames itself; held back
+    for the first 3 of drive 0052's 40 frames here, then the workers take the others:
+    the same bytes as one worker, and both kinds of frames seen."""
+    from mcapfuse import transfer
+    from mcapfuse.fuse import pool
+
+    require(DRIVE_0052)
+    converted = tmp_path / "in.mcap"
+    convert(DRIVE_0052, converted, ConvertOptions(cameras=("02",)))
+    here = 0
+    held = threading.Event()
+    fuse_here, start = pool._fuse_or_skip, pool.FramePool._start
+
+    def counted(task: Any) -> Any:
+        nonlocal here
+        here += 1
+        if here == 3:
+            held.set()
+        return fuse_here(task)
+
+    def late(self: Any) -> None:
+        held.wait(timeout=60)  # not forever: a pool that never fuses here must still end
+        start(self)
+
+    sent: list[int] = []
+    share = transfer.PayloadSlots.put
+
+    def put(self: Any, *args: Any) -> Any:
+        sent.append(1)
+        return share(self, *args)
+
+    monkeypatch.setattr(pool, "_fuse_or_skip", counted)
+    monkeypatch.setattr(pool.FramePool, "_start", late)
+    monkeypatch.setattr(transfer.PayloadSlots, "put", put)
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    fuse(converted, b, FuseOptions(workers=2))
+    assert here >= 3 and sent, f"{here} frames fused here, {len(sent)} sent to the workers"
+    fuse(converted, a, FuseOptions(workers=1))
     assert a.read_bytes() == b.read_bytes()
 
 
