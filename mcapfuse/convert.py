@@ -7,14 +7,15 @@ reorder buffer keeps the output in log-time order across sensors.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import json
 import struct
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal, TypeVar, get_args
+from typing import Any, Literal, NamedTuple, TypeVar, get_args
 
 import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
@@ -43,6 +44,7 @@ from .kitti import (
     oxts_pose,
     read_oxts,
 )
+from .kitti.calibration import RigCalibration
 from .kitti.labels import ObjectLabel
 from .kitti.oxts import OxtsPacket
 from .kitti.timestamps import sweep_times_s
@@ -268,22 +270,30 @@ def static_transforms(src: KittiSource, frame: int, time_ns: int) -> list[Transf
     Raw and object data hang velo_link off base_link (the IMU); odometry hangs it off
     camera_gray_left, whose pose in the world the ground-truth poses give.
     """
-    calib = src.calib_for(frame)
+    return [
+        replace(tf, timestamp_ns=time_ns) for tf in _sensor_tree(src.calib_for(frame), src.format)
+    ]
+
+
+@functools.lru_cache(maxsize=1)
+def _sensor_tree(calib: RigCalibration, fmt: str) -> tuple[Transform, ...]:
+    """Return the static transforms of `calib` (time 0), computed once a calibration.
+
+    A drive has one calibration: its matrices' inverses and quaternions, five a frame,
+    were a quarter of convert's main-thread time. Cached by identity (RigCalibration
+    compares so), and the cache holds the calibration, so an id is never reused.
+    """
     out = []
-    if src.format == "odometry":
-        out.append(
-            transform_from_matrix(calib.T_cam_velo("00"), CAMERA_FRAMES["00"], LIDAR_FRAME, time_ns)
-        )
+    if fmt == "odometry":
+        out.append(transform_from_matrix(calib.T_cam_velo("00"), CAMERA_FRAMES["00"], LIDAR_FRAME))
     elif calib.T_velo_imu is not None:
-        out.append(
-            transform_from_matrix(np.linalg.inv(calib.T_velo_imu), BASE_FRAME, LIDAR_FRAME, time_ns)
-        )
+        out.append(transform_from_matrix(np.linalg.inv(calib.T_velo_imu), BASE_FRAME, LIDAR_FRAME))
     for cam, frame_id in CAMERA_FRAMES.items():
-        if src.format == "odometry" and cam == "00":
+        if fmt == "odometry" and cam == "00":
             continue
         T_velo_cam = np.linalg.inv(calib.T_cam_velo(cam))
-        out.append(transform_from_matrix(T_velo_cam, LIDAR_FRAME, frame_id, time_ns))
-    return out
+        out.append(transform_from_matrix(T_velo_cam, LIDAR_FRAME, frame_id))
+    return tuple(out)
 
 
 def _location_fix(time_ns: int, p: OxtsPacket) -> LocationFix:
@@ -388,6 +398,15 @@ def _image_boxes(time_ns: int, labels: list[ObjectLabel]) -> ImageAnnotations:
     return out
 
 
+class _WithData(NamedTuple):
+    """A message whose `data` field (a scan's points, an image's file) is left empty and
+    given beside it, so the writer stores the bytes without copying them into the
+    message (McapOutput.write_with_bytes): ~1.9 MB a scan, ~0.7 MB a PNG."""
+
+    message: Any
+    data: bytes
+
+
 @dataclass(order=True)
 class _Pending:
     time_ns: int
@@ -420,7 +439,7 @@ def _frame_messages(
     out.append((t0, TF_TOPIC, build.frame_transforms(transforms)))
     if data.velodyne is not None:
         t, raw, fields = data.velodyne
-        out.append((t, LIDAR_TOPIC, build.point_cloud(t, LIDAR_FRAME, raw, fields)))
+        out.append((t, LIDAR_TOPIC, _WithData(build.point_cloud(t, LIDAR_FRAME, b"", fields), raw)))
     calib = src.calib_for(data.index)
     for cam in data.cameras:
         frame_id = CAMERA_FRAMES[cam.cam]
@@ -428,7 +447,7 @@ def _frame_messages(
             (
                 cam.time_ns,
                 camera_topic(cam.cam),
-                build.compressed_image(cam.time_ns, frame_id, cam.data, cam.fmt),
+                _WithData(build.compressed_image(cam.time_ns, frame_id, b"", cam.fmt), cam.data),
             )
         )
         out.append(
@@ -525,7 +544,11 @@ def convert(
         def emit(until_ns: int | None) -> None:
             while heap and (until_ns is None or heap[0].time_ns < until_ns):
                 item = heapq.heappop(heap)
-                writer.write(item.topic, item.message, item.time_ns)
+                if isinstance(item.message, _WithData):
+                    message, payload = item.message
+                    writer.write_with_bytes(item.topic, message, "data", payload, item.time_ns)
+                else:
+                    writer.write(item.topic, item.message, item.time_ns)
                 counts[item.topic] = counts.get(item.topic, 0) + 1
 
         first_time: int | None = None

@@ -21,7 +21,7 @@ import struct
 import threading
 import zlib
 from collections import defaultdict, deque
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import BinaryIO, NamedTuple
@@ -59,13 +59,25 @@ MCAP0_MAGIC = b"\x89MCAP0\r\n"  # the file's first and last 8 bytes (MCAP spec)
 # JPEG ~150 KB, while transforms, calibrations and metrics are under 2 KB.
 SWITCH_BYTES = 64 * 1024
 _COPY_BLOCK = 1 << 20  # bytes a read when the kernel cannot copy
+# A message record's header: opcode, record length, channel id, sequence, log and
+# publish time (MCAP spec); the record's length counts the 22 bytes after the first 9.
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+# A chunk record's fields before its compression's name, and the length of its data.
+_CHUNK_HEAD = struct.Struct("<BQQQQII")
+_U64 = struct.Struct("<Q")
 
 
 @dataclass
 class _OpenChunk:
-    """The records of a chunk being built, with its message index entries and times."""
+    """The records of a chunk being built, with its message index entries and times.
 
-    records: RecordBuilder = field(default_factory=RecordBuilder)
+    The records are kept as the list of their parts, in order (`size` bytes in all):
+    a message's payload is one part as it was given, never copied into a buffer, so
+    a chunk stored uncompressed is written from its payloads themselves.
+    """
+
+    parts: list[bytes] = field(default_factory=list)
+    size: int = 0
     messages: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
     times: tuple[int, int] | None = None
     # Message bytes of payloads compressed already, and of the others.
@@ -73,13 +85,21 @@ class _OpenChunk:
     compressible: int = 0
 
 
+class _Packed(NamedTuple):
+    """A chunk's records as stored: their CRC-32, and the parts of its data (compressed
+    or not)."""
+
+    crc: int
+    data: list[bytes]
+
+
 @dataclass
 class _PendingChunk:
     """A finished chunk whose compressed bytes are being made (or are ready)."""
 
     compression: str
-    records: bytes
-    packed: Future[bytes] | bytes
+    size: int  # of its records, uncompressed
+    packed: Future[_Packed] | _Packed
     times: tuple[int, int]
     messages: dict[int, list[tuple[int, int]]]
 
@@ -96,8 +116,9 @@ class ChunkedWriter:
     one kind dominates each chunk, a large message (`SWITCH_BYTES`) of the other kind
     than the chunk's large messages starts a new chunk; small ones join the chunk being
     built, so messages stay stored in the order written. Chunks are compressed by
-    `threads` threads (zstd and lz4 release the GIL), each on its own, and written in
-    the order they were finished, so the bytes do not depend on `threads`.
+    `threads` threads (zstd, lz4 and the CRC release the GIL), each on its own, and
+    written in the order they were finished, so the bytes do not depend on `threads`.
+    A message's data may be given as parts (`add_message`), stored one after the other.
     """
 
     def __init__(
@@ -151,7 +172,7 @@ class ChunkedWriter:
         schema = Schema(id=self._next_id(self._schemas), name=name, encoding=encoding, data=data)
         self._schemas[schema.id] = schema
         self._stats.schema_count += 1
-        schema.write(self._chunk.records)
+        self._chunk_record(schema)
         return int(schema.id)
 
     def register_channel(
@@ -179,26 +200,40 @@ class ChunkedWriter:
         # Counted from 0, so a channel that gets no message says so in the statistics
         # (a window's copy declares every input channel).
         self._stats.channel_message_counts[channel.id] += 0
-        channel.write(self._chunk.records)
+        self._chunk_record(channel)
         return int(channel.id)
 
     def add_message(
-        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
+        self,
+        channel_id: int,
+        log_time: int,
+        data: bytes | Sequence[bytes],
+        publish_time: int,
+        sequence: int = 0,
     ) -> None:
+        """Add a message; `data` is its bytes, or parts of them (bytes objects) in order:
+        the parts are stored one after the other, not joined first."""
+        parts = (data,) if isinstance(data, bytes | bytearray | memoryview) else data
         self._count_message(channel_id, log_time, log_time)
-        self._chunk_message(
-            Message(
-                channel_id=channel_id,
-                log_time=log_time,
-                publish_time=publish_time,
-                sequence=sequence,
-                data=data,
-            )
-        )
+        self._chunk_message(channel_id, log_time, publish_time, sequence, parts)
 
-    def _chunk_message(self, message: Message) -> None:
-        """Add a message (counted already) to the chunk being built."""
-        channel_id, log_time, size = message.channel_id, message.log_time, len(message.data)
+    def _chunk_record(self, record: McapRecord) -> None:
+        """Add a schema or channel record to the chunk being built."""
+        record.write(self._out)
+        data = self._out.end()
+        self._chunk.parts.append(data)
+        self._chunk.size += len(data)
+
+    def _chunk_message(
+        self,
+        channel_id: int,
+        log_time: int,
+        publish_time: int,
+        sequence: int,
+        parts: Sequence[bytes],
+    ) -> None:
+        """Add a message (counted already) of data `parts` to the chunk being built."""
+        size = sum(len(p) for p in parts)
         precompressed = channel_id in self._precompressed
         chunk = self._chunk
         other = chunk.compressible if precompressed else chunk.precompressed
@@ -210,13 +245,19 @@ class ChunkedWriter:
             chunk.precompressed += size
         else:
             chunk.compressible += size
-        chunk.messages.setdefault(channel_id, []).append((log_time, chunk.records.count))
+        chunk.messages.setdefault(channel_id, []).append((log_time, chunk.size))
         t = chunk.times
         chunk.times = (
             (log_time, log_time) if t is None else (min(t[0], log_time), max(t[1], log_time))
         )
-        message.write(chunk.records)
-        if chunk.records.count > self._chunk_size:
+        chunk.parts.append(
+            _MESSAGE_HEAD.pack(
+                Opcode.MESSAGE, 22 + size, channel_id, sequence, log_time, publish_time
+            )
+        )
+        chunk.parts.extend(parts)
+        chunk.size += _MESSAGE_HEAD.size + size
+        if chunk.size > self._chunk_size:
             self._close_chunk()
             self._write_pending(self._in_flight)
 
@@ -328,9 +369,11 @@ class ChunkedWriter:
                     # A message outside any chunk (an unchunked file) is in no chunk
                     # index, so no indexed reader would find it: it goes into a chunk
                     # of this writer's (counted above, with the source's statistics).
-                    message = Message.read(body, length - 9)
-                    if message.channel_id not in drop_channels:
-                        self._chunk_message(message)
+                    m = Message.read(body, length - 9)
+                    if m.channel_id not in drop_channels:
+                        self._chunk_message(
+                            m.channel_id, m.log_time, m.publish_time, m.sequence, (m.data,)
+                        )
             else:  # schemas and channels (in the summary too)
                 chunk, rewritten = None, False
                 self._copy(source, start, length)
@@ -347,9 +390,15 @@ class ChunkedWriter:
         for record in breakup_chunk(chunk, validate_crc=True):
             if isinstance(record, Message):
                 if record.channel_id not in drop_channels:
-                    self._chunk_message(record)
+                    self._chunk_message(
+                        record.channel_id,
+                        record.log_time,
+                        record.publish_time,
+                        record.sequence,
+                        (record.data,),
+                    )
             elif isinstance(record, Schema | Channel):
-                record.write(self._chunk.records)
+                self._chunk_record(record)
 
     # -- the end
 
@@ -484,22 +533,31 @@ class ChunkedWriter:
         self._write_pending(0)
 
     def _close_chunk(self) -> None:
-        """Hand the chunk being built to compression, in order, and start the next."""
+        """Hand the chunk being built to compression (and its CRC), in order, and start
+        the next."""
         chunk = self._chunk
         if chunk.times is None:
             return  # no message yet; schemas and channels wait for one
-        records = chunk.records.end()
         compression = "" if chunk.precompressed > chunk.compressible else self._compression
-        compress = _COMPRESSORS[compression]
-        packed: Future[bytes] | bytes
-        if self._pool is None or not compression:
-            packed = compress(self, records)
-        else:
-            packed = self._pool.submit(compress, self, records)
+        packed: Future[_Packed] | _Packed
+        if self._pool is None:
+            packed = self._pack(compression, chunk.parts)
+        else:  # also a chunk stored as it is: its CRC is worked out in the pool
+            packed = self._pool.submit(self._pack, compression, chunk.parts)
         self._pending.append(
-            _PendingChunk(compression, records, packed, chunk.times, chunk.messages)
+            _PendingChunk(compression, chunk.size, packed, chunk.times, chunk.messages)
         )
-        self._chunk = _OpenChunk(records=chunk.records)  # its builder is empty again
+        self._chunk = _OpenChunk()
+
+    def _pack(self, compression: str, parts: list[bytes]) -> _Packed:
+        """Return the CRC-32 of a chunk's records (`parts`) and its data as stored."""
+        if not compression:
+            crc = 0
+            for part in parts:
+                crc = zlib.crc32(part, crc)
+            return _Packed(crc, parts)
+        records = b"".join(parts)
+        return _Packed(zlib.crc32(records), [_COMPRESSORS[compression](self, records)])
 
     def _zstd(self, records: bytes) -> bytes:
         compressor = getattr(self._local, "zstd", None)
@@ -522,19 +580,10 @@ class ChunkedWriter:
                 message_index_offsets={},
                 message_index_length=0,
                 compression=p.compression,
-                compressed_size=len(packed),
-                uncompressed_size=len(p.records),
+                compressed_size=sum(len(d) for d in packed.data),
+                uncompressed_size=p.size,
             )
-            index.chunk_length = self._emit(
-                Chunk(
-                    compression=p.compression,
-                    data=packed,
-                    message_start_time=begin,
-                    message_end_time=end,
-                    uncompressed_crc=zlib.crc32(p.records),
-                    uncompressed_size=len(p.records),
-                )
-            )
+            index.chunk_length = self._write_chunk(p, packed, index.compressed_size)
             for channel_id, entries in p.messages.items():
                 index.message_index_offsets[channel_id] = self._stream.tell()
                 index.message_index_length += self._emit(
@@ -542,6 +591,23 @@ class ChunkedWriter:
                 )
             self._chunk_indexes.append(index)
             self._stats.chunk_count += 1
+
+    def _write_chunk(self, p: _PendingChunk, packed: _Packed, data_size: int) -> int:
+        """Write a chunk record, its data from its parts; return its length in bytes.
+
+        The bytes of mcap's Chunk.write, without first copying the data into a buffer.
+        """
+        name = p.compression.encode()
+        body = _CHUNK_HEAD.size - 9 + len(name) + _U64.size + data_size
+        begin, end = p.times
+        self._stream.write(
+            _CHUNK_HEAD.pack(Opcode.CHUNK, body, begin, end, p.size, packed.crc, len(name))
+            + name
+            + _U64.pack(data_size)
+        )
+        for part in packed.data:
+            self._stream.write(part)
+        return 9 + body
 
 
 # Chunk compressions, as MCAP names them: each a function of the writer and the records.

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import queue
 import threading
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Sequence
 from typing import Any, BinaryIO, Literal
 
 from mcap.reader import make_reader
@@ -20,7 +20,14 @@ from ..storage import Location, check_folder, location, open_read
 from .mcapwriter import ChunkedWriter
 from .sink import Sink, SinkContext
 
-__all__ = ["COMPRESSIONS", "Compression", "McapOutput", "check_output", "usable_cores"]
+__all__ = [
+    "COMPRESSIONS",
+    "Compression",
+    "McapOutput",
+    "check_output",
+    "serialise_with_bytes",
+    "usable_cores",
+]
 
 Compression = Literal["zstd", "lz4", "none"]
 # Operations the writer thread may lag behind: a few frames, so memory stays bounded.
@@ -45,6 +52,77 @@ def usable_cores() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - not Linux
         return max(1, os.cpu_count() or 1)
+
+
+def _skip_varint(data: bytes, pos: int) -> int:
+    """Return the position after the varint at `pos` of `data`."""
+    while data[pos] & 0x80:
+        pos += 1
+    return pos + 1
+
+
+def _read_varint(data: bytes, pos: int) -> tuple[int, int]:
+    """Return the varint at `pos` of `data` and the position after it."""
+    value = shift = 0
+    while True:
+        byte = data[pos]
+        value |= (byte & 0x7F) << shift
+        pos += 1
+        if not byte & 0x80:
+            return value, pos
+        shift += 7
+
+
+def _fields_before(data: bytes, number: int) -> int:
+    """Return the length of the leading top-level fields of the protobuf encoding
+    `data` whose numbers are below `number` (raise ValueError on a group)."""
+    pos = 0
+    while pos < len(data):
+        tag, after = _read_varint(data, pos)
+        if tag >> 3 >= number:
+            return pos
+        wire = tag & 7
+        if wire == 0:
+            pos = _skip_varint(data, after)
+        elif wire == 1:
+            pos = after + 8
+        elif wire == 2:
+            length, after = _read_varint(data, after)
+            pos = after + length
+        elif wire == 5:
+            pos = after + 4
+        else:
+            raise ValueError(f"protobuf wire type {wire} (a group) is not supported")
+    return pos
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value > 0x7F:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def serialise_with_bytes(message: Any, field: str, data: bytes) -> list[bytes]:
+    """Return the serialisation of `message` with its bytes field `field` set to
+    `data`, as parts whose concatenation is what SerializeToString would give; `data`
+    is one of the parts, not copied.
+
+    Serialisers emit known fields in the order of their numbers, so the field's tag,
+    length and `data` go between the fields numbered below it and those above it.
+    Raises ValueError if `field` is set already.
+    """
+    descriptor = message.DESCRIPTOR.fields_by_name[field]
+    if getattr(message, field):
+        raise ValueError(f"{message.DESCRIPTOR.full_name}.{field} is set already")
+    rest = message.SerializeToString()
+    if not data:  # an empty bytes field is not serialised at all
+        return [rest]
+    cut = _fields_before(rest, descriptor.number)
+    head = rest[:cut] + _varint(descriptor.number << 3 | 2) + _varint(len(data))
+    return [head, data, rest[cut:]] if cut < len(rest) else [head, data]
 
 
 def check_output(path: Location, *, force: bool, inputs: tuple[Location, ...] = ()) -> None:
@@ -155,11 +233,34 @@ class McapOutput(SinkContext, Sink):
         """Write one protobuf message of class `message_type` already serialised as `data`."""
         self._submit(lambda: self._write(topic, message_type, data, log_time_ns, publish_time_ns))
 
+    def write_with_bytes(
+        self,
+        topic: str,
+        message: Any,
+        field: str,
+        data: bytes,
+        log_time_ns: int,
+        *,
+        publish_time_ns: int | None = None,
+    ) -> None:
+        """Write `message` with its empty bytes field `field` set to `data` (a scan, an
+        image): the bytes written are those of the message with the field set, but
+        `data` is never copied into a message or a chunk buffer (serialise_with_bytes)."""
+        self._submit(
+            lambda: self._write(
+                topic,
+                type(message),
+                serialise_with_bytes(message, field, data),
+                log_time_ns,
+                publish_time_ns,
+            )
+        )
+
     def _write(
         self,
         topic: str,
         cls: Any,
-        data: bytes,
+        data: bytes | Sequence[bytes],
         log_time_ns: int,
         publish_time_ns: int | None,
     ) -> None:
