@@ -65,6 +65,8 @@ _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 # A chunk record's fields before its compression's name, and the length of its data.
 _CHUNK_HEAD = struct.Struct("<BQQQQII")
 _U64 = struct.Struct("<Q")
+# A part of a message's data, or of a chunk's records.
+_Bytes = bytes | bytearray | memoryview
 
 
 @dataclass
@@ -76,7 +78,7 @@ class _OpenChunk:
     a chunk stored uncompressed is written from its payloads themselves.
     """
 
-    parts: list[bytes] = field(default_factory=list)
+    parts: list[_Bytes] = field(default_factory=list)
     size: int = 0
     messages: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
     times: tuple[int, int] | None = None
@@ -90,7 +92,7 @@ class _Packed(NamedTuple):
     or not)."""
 
     crc: int
-    data: list[bytes]
+    data: list[_Bytes]
 
 
 @dataclass
@@ -207,13 +209,13 @@ class ChunkedWriter:
         self,
         channel_id: int,
         log_time: int,
-        data: bytes | Sequence[bytes],
+        data: _Bytes | Sequence[_Bytes],
         publish_time: int,
         sequence: int = 0,
     ) -> None:
         """Add a message; `data` is its bytes, or parts of them (bytes objects) in order:
         the parts are stored one after the other, not joined first."""
-        parts = (data,) if isinstance(data, bytes | bytearray | memoryview) else data
+        parts = (data,) if isinstance(data, _Bytes) else data
         self._count_message(channel_id, log_time, log_time)
         self._chunk_message(channel_id, log_time, publish_time, sequence, parts)
 
@@ -230,7 +232,7 @@ class ChunkedWriter:
         log_time: int,
         publish_time: int,
         sequence: int,
-        parts: Sequence[bytes],
+        parts: Sequence[_Bytes],
     ) -> None:
         """Add a message (counted already) of data `parts` to the chunk being built."""
         size = sum(len(p) for p in parts)
@@ -549,7 +551,7 @@ class ChunkedWriter:
         )
         self._chunk = _OpenChunk()
 
-    def _pack(self, compression: str, parts: list[bytes]) -> _Packed:
+    def _pack(self, compression: str, parts: list[_Bytes]) -> _Packed:
         """Return the CRC-32 of a chunk's records (`parts`) and its data as stored."""
         if not compression:
             crc = 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -185,3 +186,61 @@ def test_precompressed_payloads_stored_as_they_are_and_threads_change_no_byte(
         times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=False)]
         assert times == sorted(times)  # stored in the order written
         assert len(times) == 36
+
+
+def test_serialise_with_bytes_is_protobufs_own_serialisation() -> None:
+    """The spliced parts join to what protobuf serialises with the field set: a field
+    numbered last (PointCloud.data), one with fields after it (CompressedImage.data:
+    format and frame_id follow), one with none of those set, and no bytes at all."""
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+    from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+
+    from mcapfuse.messages import timestamp
+    from mcapfuse.recording.writer import serialise_with_bytes
+
+    data = np.random.default_rng(1).bytes(300_000)  # a length of 3 varint bytes
+    cloud = PointCloud(
+        timestamp=timestamp(1_317_046_800_123_456_789),
+        frame_id="velo_link",
+        point_stride=16,
+        fields=[PackedElementField(name="x", offset=0, type=PackedElementField.FLOAT32)],
+    )
+    image = CompressedImage(timestamp=timestamp(5), frame_id="camera_color_left", format="png")
+    bare = CompressedImage(timestamp=timestamp(5))
+    for message in (cloud, image, bare, CompressedImage()):
+        for payload in (data, b"\x89PNG", b""):
+            parts = serialise_with_bytes(message, "data", payload)
+            full: Any = type(message)()
+            full.CopyFrom(message)
+            full.data = payload
+            assert b"".join(parts) == full.SerializeToString()
+            if payload:
+                assert any(p is payload for p in parts)  # the bytes themselves, not a copy
+    with pytest.raises(ValueError, match="set already"):
+        serialise_with_bytes(CompressedImage(data=b"x"), "data", data)
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", ""])
+def test_message_given_in_parts_is_stored_as_its_joined_bytes(compression: str) -> None:
+    """Parts give the same file as their joined bytes, on one thread or several (the
+    CRC worked out in the pool), and mcap's reader checks every chunk's CRC."""
+    rng = np.random.default_rng(2)
+    payloads = [[rng.bytes(n) for n in (40, 70_000, 3)] for _ in range(20)]
+
+    def write(joined: bool, threads: int) -> bytes:
+        stream = io.BytesIO()
+        w = ChunkedWriter(stream, compression=compression, chunk_size=100_000, threads=threads)
+        w.start(profile="", library="test")
+        schema = w.register_schema("raw", "jsonschema", b"{}")
+        channel = w.register_channel("/p", "raw", schema, {})
+        for i, parts in enumerate(payloads):
+            w.add_message(channel, 10 * i, b"".join(parts) if joined else parts, 10 * i)
+        w.finish()
+        return stream.getvalue()
+
+    files = {write(joined, threads) for joined in (True, False) for threads in (1, 3)}
+    assert len(files) == 1
+    reader = make_reader(io.BytesIO(files.pop()), validate_crcs=True)
+    got = [m.data for _, _, m in reader.iter_messages()]
+    assert got == [b"".join(parts) for parts in payloads]
