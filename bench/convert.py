@@ -318,18 +318,36 @@ def table(rows: list[Row], frames: int, input_bytes: int, baseline: Row, floor: 
 
 
 def profile_convert(drive: Path, out: Path, top: int) -> str:
-    """cProfile one default (zstd) convert; return its top functions by own and cumulative time."""
+    """cProfile one default (zstd) convert in its main and its writer thread, by CPU
+    time (thread_time: not the waits on the other threads); return the top functions of
+    each by own time."""
     _clean(out)
-    prof = cProfile.Profile()
-    prof.enable()
-    run_mcapfuse(drive, out, compression="zstd")
-    prof.disable()
+    profiles = {"main": cProfile.Profile(time.thread_time)}
+    run = writer.McapOutput._run
+
+    def profiled_run(self: writer.McapOutput) -> None:
+        profiles["writer"] = profile = cProfile.Profile(time.thread_time)
+        profile.enable()
+        try:
+            run(self)
+        finally:
+            profile.disable()
+
+    cpu = time.process_time()
+    with patch.object(writer.McapOutput, "_run", profiled_run):
+        profiles["main"].enable()
+        run_mcapfuse(drive, out, compression="zstd")
+        profiles["main"].disable()
+    cpu = time.process_time() - cpu
     shutil.rmtree(out, ignore_errors=True)
     buf = io.StringIO()
-    stats = pstats.Stats(prof, stream=buf).strip_dirs()
-    buf.write("cProfile of mcapfuse convert (zstd), main thread only (file reads run in a pool):\n")
-    stats.sort_stats("tottime").print_stats(top)
-    stats.sort_stats("cumulative").print_stats(top)
+    buf.write(
+        f"cProfile of mcapfuse convert (zstd), CPU time by thread: {cpu:.2f} s CPU in all "
+        "(the rest of it in the file-reading and chunk-compressing threads):\n"
+    )
+    for name, profile in profiles.items():
+        buf.write(f"\n--- {name} thread\n")
+        pstats.Stats(profile, stream=buf).strip_dirs().sort_stats("tottime").print_stats(top)
     return buf.getvalue()
 
 
