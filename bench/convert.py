@@ -13,11 +13,16 @@ and velodyne, repeated as hard links) and times, best of --repeat, in this proce
 * a plain copy of the same input bytes into one output file: the I/O floor.
 
 Every row reads its input files inside the timed loop and fsyncs its output at the
-end (mcapfuse's writer always fsyncs, so the baselines do too). Rows run round by
-round (each round runs every row once), the best of --repeat rounds kept. The machine is shared
-and noisy: read the ratios, not the seconds. Prints a markdown table on stdout.
+end (mcapfuse's writer always fsyncs, so the baselines do too). Each run of a row is a
+process of its own, as a user's command is: in one process, a row's CPU time depended on
+the rows before it (memory the allocator kept from them is not faulted in again; the
+rosbags row measured 1.3 or 2.4 CPU s by what ran before it). Rows run round by round
+(each round runs every row once), the best of --repeat rounds kept. --baseline adds the
+mcapfuse rows of another checkout (e.g. a git worktree of main), for a before/after in
+one invocation. The machine is shared and noisy: read the ratios, not the seconds.
+Prints a markdown table on stdout.
 
-    python bench/convert.py [--frames 400] [--repeat 3] [--profile]
+    python bench/convert.py [--frames 400] [--repeat 3] [--profile] [--baseline DIR]
 """
 
 from __future__ import annotations
@@ -26,11 +31,14 @@ import argparse
 import calendar
 import contextlib
 import cProfile
+import gc
 import inspect
 import io
+import json
 import os
 import pstats
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -49,7 +57,6 @@ if TYPE_CHECKING:
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import (
     KITTI_DRIVE,
-    best_of,
     dir_size,
     machine_info,
     make_long_drive,
@@ -290,15 +297,57 @@ def _clean(out: Path) -> None:
     out.mkdir(parents=True)
 
 
-def time_row(name: str, fn: Callable[[Path], Path], out: Path, repeat: int) -> Row:
-    result: list[Path] = []
-    cpu = time.process_time()
-    seconds = best_of(lambda: result.append(fn(out)), repeat, setup=lambda: _clean(out))
-    cpu = (time.process_time() - cpu) / repeat
-    size = dir_size(result[-1])
-    print(f"  {name}: {seconds:.2f} s, {cpu:.2f} s CPU", file=sys.stderr, flush=True)
+BASE_ROW = "mcapfuse convert, zstd on every chunk, 1 thread (before)"
+ROSBAGS_ZSTD_ROW = "rosbags Writer (mcap, zstd chunks)"
+COPY_ROW = "plain copy (read + write + fsync)"
+BASELINE = " (baseline)"  # the suffix of a row of the --baseline checkout
+
+
+def rosbags_row() -> str:
+    return f"rosbags Writer ({rosbags_storage()}, no compression)"
+
+
+def row_functions(drive: Path) -> dict[str, Callable[[Path], Path]]:
+    """Return every row's run, by name, in the table's order: each writes into a folder."""
+    runs: dict[str, Callable[[Path], Path]] = {
+        f"mcapfuse convert, {c}": partial(run_mcapfuse, drive, compression=c)
+        for c in ("zstd", "lz4", "none")
+    }
+    runs[BASE_ROW] = partial(run_mcapfuse, drive, compression="zstd", before=True)
+    runs[rosbags_row()] = lambda o: run_rosbags(drive, o)
+    if rosbags_storage() == "mcap":
+        runs[ROSBAGS_ZSTD_ROW] = lambda o: run_rosbags(drive, o, zstd=True)
+    runs[COPY_ROW] = lambda o: run_copy(drive, o)
+    return runs
+
+
+def run_one(name: str, drive: Path, out: Path) -> None:
+    """Run row `name` once in this process; print its seconds, CPU seconds and output
+    bytes as JSON (the child's side of `time_row`)."""
+    fn = row_functions(drive)[name]
+    _clean(out)
+    gc.collect()
+    cpu, wall = time.process_time(), time.perf_counter()
+    result = fn(out)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    print(json.dumps({"seconds": wall, "cpu_seconds": cpu, "output_bytes": dir_size(result)}))
+
+
+def time_row(name: str, drive: Path, out: Path, tree: Path) -> Row:
+    """Run row `name` once in a process of its own, with mcapfuse imported from `tree`."""
+    env = dict(
+        os.environ, PYTHONPATH=os.pathsep.join([str(tree), os.environ.get("PYTHONPATH", "")])
+    )
+    row = name.removesuffix(BASELINE)
+    args = [sys.executable, str(Path(__file__).resolve()), "--row", row]
+    args += ["--drive", str(drive), "--out", str(out)]
+    done = subprocess.run(args, env=env, capture_output=True, text=True, check=False)
+    if done.returncode:
+        raise SystemExit(f"row {name!r} failed:\n{done.stderr}")
+    got = json.loads(done.stdout.strip().splitlines()[-1])
+    print(f"  {name}: {got['seconds']:.2f} s, {got['cpu_seconds']:.2f} s CPU", file=sys.stderr)
     shutil.rmtree(out, ignore_errors=True)
-    return Row(name, seconds, size, cpu)
+    return Row(name, got["seconds"], got["output_bytes"], got["cpu_seconds"])
 
 
 def table(rows: list[Row], frames: int, input_bytes: int, baseline: Row, floor: Row) -> str:
@@ -371,14 +420,29 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--profile", action="store_true", help="also cProfile one mcapfuse convert")
     parser.add_argument("--profile-top", type=int, default=25, help="functions shown by --profile")
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        default=None,
+        help="also time the mcapfuse convert rows of this checkout (its root folder)",
+    )
+    parser.add_argument("--row", help=argparse.SUPPRESS)  # a child: run this row once
+    parser.add_argument("--drive", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    set_quiet(True)  # no progress bar in the timings
+    if args.row:
+        run_one(args.row, args.drive, args.out)
+        return 0
     if args.frames < 1 or args.repeat < 1:
         parser.error("--frames and --repeat must be >= 1")
     if not KITTI_DRIVE.is_dir():
         parser.error(f"{KITTI_DRIVE} not found: the benchmark needs that KITTI drive")
+    if args.baseline is not None and not (args.baseline / "mcapfuse").is_dir():
+        parser.error(f"--baseline {args.baseline} holds no mcapfuse package")
 
-    set_quiet(True)  # no progress bar in the timings
     storage = rosbags_storage()
+    tree = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory(
         prefix="mcapfuse-bench-", dir=getattr(args, "tmp", None)
     ) as tmp_name:
@@ -393,30 +457,23 @@ def main(argv: list[str] | None = None) -> int:
             p.read_bytes()
         out = tmp / "out"
         print(f"timing {args.frames} frames, best of {args.repeat}:", file=sys.stderr, flush=True)
-        runs: dict[str, Callable[[Path], Path]] = {
-            f"mcapfuse convert, {c}": partial(run_mcapfuse, drive, compression=c)
-            for c in ("zstd", "lz4", "none")
-        }
-        runs["mcapfuse convert, zstd on every chunk, 1 thread (before)"] = partial(
-            run_mcapfuse, drive, compression="zstd", before=True
-        )
-        rosbags_name = f"rosbags Writer ({storage}, no compression)"
-        runs[rosbags_name] = lambda o: run_rosbags(drive, o)
-        if not args.no_rosbags_zstd and storage == "mcap":
-            runs[f"rosbags Writer ({storage}, zstd chunks)"] = lambda o: run_rosbags(
-                drive, o, zstd=True
-            )
-        copy_name = "plain copy (read + write + fsync)"
-        runs[copy_name] = lambda o: run_copy(drive, o)
+        names = [
+            n for n in row_functions(drive) if n != ROSBAGS_ZSTD_ROW or not args.no_rosbags_zstd
+        ]
+        trees = {n: tree for n in names}
+        if args.baseline is not None:
+            for n in names[:3]:  # its zstd, lz4 and none rows, after this checkout's
+                trees[n + BASELINE] = args.baseline.resolve()
+        order = sorted(trees, key=lambda n: names.index(n.removesuffix(BASELINE)))
         # Round by round, so a slow spell of the shared machine hits every row alike.
         best: dict[str, Row] = {}
         for _ in range(args.repeat):
-            for name, fn in runs.items():
-                row = time_row(name, fn, out, 1)
+            for name in order:
+                row = time_row(name, drive, out, trees[name])
                 if name not in best or row.seconds < best[name].seconds:
                     best[name] = row
-        rows = list(best.values())
-        rosbags, copy = best[rosbags_name], best[copy_name]
+        rows = [best[n] for n in order]
+        rosbags, copy = best[rosbags_row()], best[COPY_ROW]
         profile = profile_convert(drive, out, args.profile_top) if args.profile else ""
 
     print(
@@ -432,7 +489,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Every row reads its input inside the timed run and fsyncs its output.\n"
     )
     print(table(rows, args.frames, input_bytes, rosbags, copy))
-    before = best["mcapfuse convert, zstd on every chunk, 1 thread (before)"]
+    before = best[BASE_ROW]
     print(
         "\nx faster than rosbags = rosbags seconds / row seconds (below 1.00x: slower); "
         "x plain-copy time = row seconds / plain-copy seconds."
