@@ -158,7 +158,8 @@ def _unprojectable(f: BinaryIO, topics: list[str]) -> dict[str, str]:
             continue
         model = calib.model if isinstance(calib, Calibration) else None
         lens = model.distortion_model if model is not None else ""
-        if model is not None and model.distorted and lens not in VIEWER_MODELS:
+        # By its name alone: the viewer refuses the model whatever D holds (a zero D too).
+        if lens not in VIEWER_MODELS:
             out[topic] = lens
     return out
 
@@ -305,7 +306,8 @@ def build_layout(path: Location) -> dict[str, Any]:
     with, such as a fisheye, our points alone and no calibration, or the bare image with a
     title saying so), `/fusion/C/depth` and
     `/fusion/C/overlay` (the three-panel view, as three panels); a Raw Messages panel on
-    `/fusion/C/metrics`. Once: a 3D panel (point clouds, transforms, camera frustums), one
+    `/fusion/C/metrics`. Once: a 3D panel (point clouds, transforms, the frustums of the
+    cameras the viewer can model), one
     Plot panel per entry of PLOTS (with several LiDARs, one more of each one's coverage
     under the coverage's), a Log panel on `/fusion/events`. Raises RecordingError
     when the file is not a readable indexed MCAP file or holds no fused channels.
@@ -383,9 +385,12 @@ def build_layout(path: Location) -> dict[str, Any]:
         colored = output_topics(cam)["colored_points"]
         if rec.has(colored):
             scene[colored] = _colored_settings()
-    for topic in [*transforms, *calibrations]:
+    # A camera's frustum is drawn from its calibration, and one the viewer cannot build a
+    # camera model from is an error in the 3D panel's settings: such cameras get none.
+    frustums = [t for t in calibrations if t not in rec.unprojectable]
+    for topic in [*transforms, *frustums]:
         scene[topic] = (
-            {"visible": True, "distance": 1.0} if topic in calibrations else {"visible": True}
+            {"visible": True, "distance": 1.0} if topic in frustums else {"visible": True}
         )
     three_d = None
     if scene:

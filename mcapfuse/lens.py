@@ -219,9 +219,10 @@ LENS_MODELS: dict[str, _Model] = {
 """The distortion models mcapfuse projects with, by the name a calibration gives."""
 
 VIEWER_MODELS = frozenset({"", "plumb_bob", "rational_polynomial"})
-"""The models Lichtblick projects a point cloud into an image with (others: its
-"Unrecognized distortion_model"); an undistorted camera (D zero) it projects whatever
-the name."""
+"""The models Lichtblick (66adecb, as Foxglove Studio) builds a camera model from, to
+project a point cloud into an image and to draw a camera's frustum in 3D. Any other name,
+whatever D holds, is its "Unrecognized distortion_model" error: the Image panel then
+draws no image and the 3D panel no frustum (an extension may register more models)."""
 
 
 @dataclass(frozen=True, eq=False)

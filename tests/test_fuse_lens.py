@@ -93,6 +93,32 @@ def test_fused_metrics_equal_opencv_projection(tmp_path: Path, model: str) -> No
         assert panel["imageMode"]["annotations"] == {"/fusion/front/points": {"visible": True}}
         assert "calibrationTopic" not in panel["imageMode"] and panel["topics"] == {}
         assert f"{model} lens" in panel["foxglovePanelTitle"]
+    # The 3D panel draws a frustum only from a calibration the viewer can model.
+    assert (CAMERA_INFO in three_d_topics(out)) is not fisheye
+
+
+CAMERA_INFO = "/camera/front/camera_info"
+
+
+def three_d_topics(path: Path) -> set[str]:
+    """The topics the layout's 3D panel of `path` shows."""
+    (scene,) = [c for p, c in build_layout(path)["configById"].items() if p.startswith("3D!")]
+    return set(scene["topics"])
+
+
+def test_fisheye_with_zero_distortion_is_still_not_given_to_the_viewer(tmp_path: Path) -> None:
+    # Lichtblick refuses the model by its name, whatever D holds: a zero D is no different.
+    require(DRIVE_0052)
+    out = tmp_path / "fused.mcap"
+    fuse(bag_of(tmp_path, "equidistant", [0.0] * 4, K_FISHEYE), out, FuseOptions(workers=1))
+    (panel,) = [
+        c
+        for c in build_layout(out)["configById"].values()
+        if c.get("imageMode", {}).get("imageTopic", "").startswith("/camera/front/image")
+    ]
+    assert "calibrationTopic" not in panel["imageMode"] and panel["topics"] == {}
+    assert panel["imageMode"]["annotations"] == {"/fusion/front/points": {"visible": True}}
+    assert CAMERA_INFO not in three_d_topics(out)
 
 
 def test_fisheye_without_annotations_gets_the_bare_image(tmp_path: Path) -> None:
