@@ -120,7 +120,14 @@ def serve_site(lichtblick: Path, data: Path) -> Iterator[Site]:
         proc.wait(10)
 
 
-WAIT_LOADED = f"!document.body.innerText.includes({json.dumps(WAITING)})"
+PANEL_SELECTOR = '[data-testid^="panel-mouseenter-container"]'
+# Loaded: the layout's panels are on the page and none waits for messages. Live, the page
+# shows no "Waiting for" before the layout (fetched from layoutUrl) has put its panels
+# there either, and a look taken then finds no panel.
+WAIT_LOADED = (
+    f"document.querySelector({json.dumps(PANEL_SELECTOR)}) !== null"
+    f" && !document.body.innerText.includes({json.dumps(WAITING)})"
+)
 PROBE = (Path(__file__).parent / "probe.js").read_text(encoding="utf-8").strip().rstrip(";")
 RENDER_PROBE = Path(__file__).parent / "render_probe.js"
 HEADER_PX = 30  # a panel's title bar, above what it draws
@@ -164,10 +171,11 @@ def open_page(
     viewport: tuple[int, int] = (1600, 1000),
     init_script: Path | None = None,
 ) -> Iterator[tuple[Any, list[str]]]:
-    """Open `url` in a fresh context; yield the page once no panel waits for messages, and
-    the list the page's uncaught errors go to. A file has loaded when the playback bar shows
-    a time; a live source has no such moment, so waiting ends when nothing waits. Raises
-    playwright's TimeoutError when a panel still waits after LOAD_TIMEOUT_MS."""
+    """Open `url` in a fresh context; yield the page once the layout's panels are on it and
+    none waits for messages, and the list the page's uncaught errors go to. A file has
+    loaded when the playback bar shows a time; a live source has no such moment, so waiting
+    ends when the panels are there and nothing waits. Raises playwright's TimeoutError when
+    no panel is there, or one still waits, after LOAD_TIMEOUT_MS."""
     context = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]})
     errors: list[str] = []
     try:

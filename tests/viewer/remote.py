@@ -41,22 +41,25 @@ class Remote:
         assert "playbackControl" in info.get("capabilities", []), info
         self.asked = 0
 
-    def pause(self) -> None:
-        self._ask(PAUSE)
+    def pause(self) -> int:
+        """Pause; return the playback's time then (ns, the time of the messages sent)."""
+        return self._ask(PAUSE)
 
-    def play(self) -> None:
-        self._ask(PLAY)
+    def play(self) -> int:
+        """Play; return the playback's time then (ns)."""
+        return self._ask(PLAY)
 
-    def _ask(self, command: int) -> None:
+    def _ask(self, command: int) -> int:
         self.asked += 1
         rid = f"viewer-test-{self.asked}"
         self.ws.send(_request(command, rid))
         while True:
             raw = self.ws.recv(timeout=30)
             if isinstance(raw, bytes) and raw[0] == STATE:
+                # opcode, status (1 byte each), current time (uint64), speed, did_seek, id
                 (n,) = struct.unpack_from("<I", raw, 15)
                 if raw[19 : 19 + n].decode() == rid:
-                    return
+                    return int(struct.unpack_from("<Q", raw, 2)[0])
 
 
 @contextmanager

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import read_messages
 
 from mcapfuse.layout import _image_panel
 from mcapfuse.live import LiveServer, ServeOptions, serve
@@ -41,7 +42,13 @@ HIGH_FREQUENCY = {
 }
 LIVE_LOOKS = 3  # live, the page is looked at again until every panel shows (at most 3 times)
 LOOK_EVERY_S = 1.15  # of playback between looks: not a multiple of the 0.8 s pass
-PAUSED_SETTLE_MS = 1500  # paused, for the page to draw what it has received
+# Paused, the page is looked at SETTLE_EVERY_MS apart until its Image panels show the same
+# pictures twice (it has drawn what it received; a loaded page takes seconds), at most
+# SETTLE_TIMEOUT_S; a picture this close to the one before is the same (mean, 0-255).
+SETTLE_EVERY_MS = 500
+SETTLE_TIMEOUT_S = 45.0
+SAME_PICTURE = 0.5
+PLAY_MORE_S = 0.3  # played again when a pause lands on the frame of the look before
 # From a file, a 3D panel shows no "Waiting for" while its scene is still being built (on a
 # loaded 2-core machine, seconds after the playback bar shows a time): it is looked at again,
 # FILE_LOOK_EVERY_MS apart, up to FILE_LOOKS times, until every panel shows.
@@ -81,6 +88,62 @@ class LayoutLook:
         return self.looks[-1]
 
 
+@dataclass(frozen=True)
+class Pass:
+    """A looping live recording's pass and frame period as played (ns)."""
+
+    pass_ns: int
+    period_ns: int
+
+    def other_frame(self, t0: int, t1: int) -> bool:
+        """Whether playback paused at t1 shows another frame than paused at t0: they are
+        at least a frame period apart, modulo the pass, either way."""
+        shift = (t1 - t0) % self.pass_ns
+        return self.period_ns <= shift <= self.pass_ns - self.period_ns
+
+
+def _play_to_another_frame(page: Any, remote: Remote, paused_at: int, loop: Pass) -> int:
+    """Play LOOK_EVERY_S (then PLAY_MORE_S at a time, at most 10 times) until paused at
+    another frame than at `paused_at` (the server's time says so: a loaded machine
+    answers late, and a pause 1.6 s after the play would be the same frame of a 0.8 s
+    pass); return the time paused at."""
+    play_s = LOOK_EVERY_S
+    for _ in range(10):
+        remote.play()
+        page.wait_for_timeout(play_s * 1000)
+        t = remote.pause()
+        if loop.other_frame(paused_at, t):
+            return t
+        play_s = PLAY_MORE_S
+    raise AssertionError(f"the playback never paused at another frame than at {paused_at}")
+
+
+def _same_pictures(a: Look, b: Look) -> bool:
+    """Whether every Image panel shows the same picture in looks `a` and `b`."""
+    for panel_id, p in a.panels.items():
+        if panel_id.startswith("Image!"):
+            q = b.panels.get(panel_id)
+            if q is None or q.pixels.shape != p.pixels.shape:
+                return False
+            if float(np.abs(p.pixels.astype(int) - q.pixels.astype(int)).mean()) > SAME_PICTURE:
+                return False
+    return True
+
+
+def _settled_look(page: Any, errors: list[str], shot: Path) -> Look:
+    """Look at the paused page until its Image panels show the same pictures twice (at
+    most SETTLE_TIMEOUT_S); return the last look."""
+    deadline = time.monotonic() + SETTLE_TIMEOUT_S
+    look = take_look(page, errors, shot)
+    while time.monotonic() < deadline:
+        page.wait_for_timeout(SETTLE_EVERY_MS)
+        again = take_look(page, errors, shot)
+        if _same_pictures(look, again):
+            return again
+        look = again
+    return look
+
+
 def _open_layout(
     browser: Any,
     url: str,
@@ -88,24 +151,28 @@ def _open_layout(
     bare: float,
     shot: Path,
     remote: Remote | None = None,
+    loop: Pass | None = None,
 ) -> LayoutLook:
     """Open `url` and look at the layout. From a file, look up to FILE_LOOKS times until
-    every panel shows. Live (with a `remote` on the server), look up to LIVE_LOOKS times,
-    LOOK_EVERY_S of playback apart, each paused (see remote.py), until every panel shows
-    and two looks were taken."""
+    every panel shows. Live (with a `remote` on the server and the `loop` it plays), look
+    up to LIVE_LOOKS times, each paused (see remote.py) at another frame of the pass than
+    the one before and once the page has drawn it, until every panel shows and two looks
+    were taken."""
     start = time.monotonic()
     taken: list[Look] = []
     with open_page(browser, url) as (page, errors):
+        paused_at = remote.pause() if remote is not None else 0
         for k in range(FILE_LOOKS if remote is None else LIVE_LOOKS):
-            if remote is None and k:
-                page.wait_for_timeout(FILE_LOOK_EVERY_MS)
-            elif remote is not None:
+            name = shot.with_name(f"{shot.stem}{k}.png")
+            if remote is None:
                 if k:
-                    remote.play()
-                    page.wait_for_timeout(LOOK_EVERY_S * 1000)
-                remote.pause()
-                page.wait_for_timeout(PAUSED_SETTLE_MS)
-            taken.append(take_look(page, errors, shot.with_name(f"{shot.stem}{k}.png")))
+                    page.wait_for_timeout(FILE_LOOK_EVERY_MS)
+                taken.append(take_look(page, errors, name))
+            else:
+                assert loop is not None, "a live look needs the pass it plays"
+                if k:
+                    paused_at = _play_to_another_frame(page, remote, paused_at, loop)
+                taken.append(_settled_look(page, errors, name))
             problems = layout_problems(taken[-1], layout, bare)
             if not problems and (remote is None or k >= 1):
                 break
@@ -168,9 +235,20 @@ def live_look(
     """The same drive and layout live: `mcapfuse serve --loop` at --rate 1."""
     shot = tmp_path_factory.mktemp("live") / "live.png"
     layout = _layout(site, drive["fused_layout"])
+    loop = _pass_of(site.data / drive["fused"], "/kitti/camera_color_left/image")
     with _serving(site.data / drive["fused"]) as ws, remote(ws) as control:
         url = site.live_view(ws, drive["fused_layout"])
-        return _open_layout(browser, url, layout, bare_saturation, shot, control)
+        return _open_layout(browser, url, layout, bare_saturation, shot, control, loop)
+
+
+def _pass_of(path: Path, camera: str) -> Pass:
+    """The pass `serve --loop` plays `path` in: its camera's frames, a frame period each
+    (the period: the median gap between the frames' log times)."""
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    times = [t for t, _ in read_messages(path, camera, CompressedImage)]
+    period = int(np.median(np.diff(times)))
+    return Pass(len(times) * period, period)
 
 
 def test_every_panel_of_the_layout_from_the_file(file_look: LayoutLook) -> None:
@@ -445,7 +523,7 @@ def test_live_points_are_those_of_the_displayed_image(
 
 STEP_FRAMES = 10  # 1 s at 10 Hz: coverage 0 for the first half, 100 for the second
 LOOP_RATE = 2.0  # a pass of 0.5 s
-LOOP_TIMEOUT_S = 20.0  # for the page to draw two passes
+LOOP_TIMEOUT_S = 60.0  # for a loaded page to draw two passes (looked at until it has)
 MIN_RUN_GAP_PX = 3  # two runs of line pixels in a column this far apart are two lines
 BACK_LINE_COLUMNS = 0.05  # the share of the chart's columns a line back in time would cross
 
