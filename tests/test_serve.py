@@ -475,7 +475,13 @@ def test_ctrl_c_stops_cleanly(recording: Path) -> None:
         timer.append(threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)))
         timer[0].start()
 
-    summary = serve(recording, ServeOptions(port=port), on_ready=interrupt_soon)
+    # Python's own handler, whatever this process inherited: a runner started in the
+    # background of a non-interactive shell ignores SIGINT, and serve would wait forever.
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        summary = serve(recording, ServeOptions(port=port), on_ready=interrupt_soon)
+    finally:
+        signal.signal(signal.SIGINT, inherited)
     timer[0].join(TIMEOUT)
     assert summary.passes == 0 and summary.messages == 0 and summary.channels == 4
     with socket.socket() as s:
