@@ -11,6 +11,7 @@ import base64
 import itertools
 import json
 import os
+import random
 import signal
 import socket
 import struct
@@ -440,6 +441,42 @@ def test_live_server_never_blocks_the_producer() -> None:
 
         asyncio.run(stalled_client())
         assert live.dropped > 0
+
+
+def test_a_client_behind_keeps_the_time_of_every_message_it_gets() -> None:
+    """Over budget, the oldest data go, and a time only where another time follows it:
+    every message the client gets is stamped (the last time before it, as a viewer does)
+    with the time pushed before it, by hand over a random run of pushes and sends."""
+    from mcapfuse.live import protocol
+    from mcapfuse.live.backend import _Client
+
+    rng = random.Random(7)
+    client = _Client(ws=None, backlog_bytes=2_000)
+    sent_after: dict[bytes, int] = {}  # each data message -> the time pushed before it
+    got: list[str | bytes] = []  # what the connection sent, in order
+    now = 0
+    for k in range(3_000):
+        if rng.random() < 0.4:
+            now += 1
+            client.push(protocol.time_message(now), droppable=True)
+        else:
+            data = k.to_bytes(4, "little") * rng.randint(10, 60)
+            sent_after[data] = now
+            client.push(data, droppable=True)
+        if rng.random() < 0.05:  # the connection sends a few (a slow reader)
+            for _ in range(min(rng.randint(1, 8), len(client.queue))):
+                got.append(client.queue.popleft()[1])
+    got += [message for _, message in client.queue]
+    assert client.dropped > 100
+    clock, stamped = 0, []
+    for message in got:
+        assert isinstance(message, bytes)
+        if protocol.is_time(message):
+            clock = int.from_bytes(message[1:], "little")
+        else:
+            stamped.append((clock, sent_after[message]))
+    assert len(stamped) > 50
+    assert [viewer for viewer, _ in stamped] == [pushed for _, pushed in stamped]
 
 
 def test_port_in_use_is_a_clear_error(recording: Path) -> None:

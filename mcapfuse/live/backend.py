@@ -81,7 +81,9 @@ class _Client:
         """Queue a message; over budget, drop the oldest droppable one (never the newest).
 
         One queue keeps the order: the end of a pass reaches the client before the
-        serverInfo of the next. Only data (message data, time) is droppable.
+        serverInfo of the next. Only data (message data, time) is droppable, and a time
+        only where a time follows it: the viewers stamp each message with the last time
+        received, so the time before a message kept must be kept too.
         """
         self.queue.append((droppable, message))
         if droppable:
@@ -92,11 +94,14 @@ class _Client:
 
     def _drop_oldest(self) -> bool:
         for i, (droppable, message) in enumerate(self.queue):
-            if droppable and i < len(self.queue) - 1:
-                del self.queue[i]
-                self.queued_bytes -= len(message)
-                self.dropped += 1
-                return True
+            if not droppable or i == len(self.queue) - 1:
+                continue
+            if protocol.is_time(message) and not protocol.is_time(self.queue[i + 1][1]):
+                continue  # it stamps what follows
+            del self.queue[i]
+            self.queued_bytes -= len(message)
+            self.dropped += 1
+            return True
         return False
 
 

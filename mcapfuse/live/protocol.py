@@ -155,6 +155,11 @@ def time_message(time_ns: int) -> bytes:
     return _TIME.pack(TIME, time_ns)
 
 
+def is_time(message: str | bytes) -> bool:
+    """Return whether a server message is a time message (time_message's)."""
+    return isinstance(message, bytes) and len(message) == _TIME.size and message[0] == TIME
+
+
 @dataclass(frozen=True)
 class PlaybackRequest:
     """A client's PlaybackControlRequest: "play" or "pause", at `speed`, after a seek to
