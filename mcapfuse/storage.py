@@ -32,6 +32,8 @@ import contextlib
 import datetime as dt
 import fnmatch
 import functools
+import logging
+import os
 import posixpath
 import re
 import shutil
@@ -79,6 +81,8 @@ UPLOAD_BLOCK = 8 * 1024 * 1024
 COPY_BLOCK = 1024 * 1024
 # Schemes served over HTTP: read-only (no listing, no writes).
 READ_ONLY = frozenset({"http", "https"})
+# The variable that points gcsfs (and google-cloud-storage) at a GCS emulator.
+GCS_EMULATOR = "STORAGE_EMULATOR_HOST"
 # The extra that installs each scheme's library.
 EXTRAS = {"s3": "s3", "s3a": "s3", "gs": "gcs", "gcs": "gcs", "az": "azure", "abfs": "azure"}
 
@@ -375,7 +379,11 @@ class Upload(StagedFile):
                 try:
                     shutil.copyfileobj(self.file, out, COPY_BLOCK)
                 except BaseException:
-                    out.discard()  # abort a multipart upload: no object, no parts kept
+                    # Abort a multipart (resumable) upload: no object, no parts kept. Should
+                    # the abort fail too, the failure said is the upload's; the key has no
+                    # object either way (parts left are a lifecycle rule's to remove).
+                    with contextlib.suppress(Exception):
+                        out.discard()
                     out.closed = True  # so that closing it (even by the GC) uploads nothing
                     raise
                 out.close()  # the single PUT, or the multipart upload's completion
@@ -427,7 +435,10 @@ def _filesystem(scheme: str) -> Any:
     try:
         import fsspec
 
-        fs = fsspec.filesystem(scheme, **_options(scheme))
+        if EXTRAS.get(scheme) == "gcs":
+            fs = _gcs_filesystem()
+        else:
+            fs = fsspec.filesystem(scheme, **_options(scheme))
     except ImportError as err:
         extra = EXTRAS.get(scheme, "cloud")
         raise StorageError(
@@ -435,8 +446,10 @@ def _filesystem(scheme: str) -> Any:
         ) from err
     except ValueError as err:  # fsspec: an unknown protocol
         raise UsageError(f"{scheme}:// is not a storage scheme fsspec knows ({err})") from err
-    if hasattr(fs, "retries"):
-        fs.retries = ATTEMPTS  # s3fs, gcsfs: their own loop of retries, 5 by default
+    if EXTRAS.get(scheme) == "s3":
+        fs.retries = ATTEMPTS  # s3fs's own loop of retries, 5 by default
+    if EXTRAS.get(scheme) == "azure":
+        _bound_azure(fs)
     return fs
 
 
@@ -450,12 +463,61 @@ def _options(scheme: str) -> dict[str, Any]:
                 "retries": {"max_attempts": ATTEMPTS, "mode": "standard"},
             }
         }
+    if EXTRAS.get(scheme) == "gcs":  # aiohttp, each request (None: no timeout at all)
+        return {"requests_timeout": _aiohttp_timeout()}
     if scheme in READ_ONLY:
-        import aiohttp
-
-        timeout = aiohttp.ClientTimeout(connect=CONNECT_TIMEOUT_S, sock_read=READ_TIMEOUT_S)
-        return {"client_kwargs": {"timeout": timeout}}
+        return {"client_kwargs": {"timeout": _aiohttp_timeout()}}
     return {}
+
+
+def _aiohttp_timeout() -> Any:
+    """Return the connect and read timeouts as aiohttp takes them."""
+    import aiohttp
+
+    return aiohttp.ClientTimeout(connect=CONNECT_TIMEOUT_S, sock_read=READ_TIMEOUT_S)
+
+
+def _gcs_filesystem() -> Any:
+    """Return gcsfs's file system, its requests tried ATTEMPTS times (gcsfs's own are 6,
+    about 30 s of backoff, fixed when its class is made), its logs kept off stderr (it
+    logs each failure with its traceback; mcapfuse reports the failure in one line).
+
+    At a GCS emulator (STORAGE_EMULATOR_HOST): with no credentials, as
+    google-cloud-storage's client does there (gcsfs would look for Google's, up to
+    asking a metadata server), and gcsfs's plain GCSFileSystem (its default, the one of
+    zonal and hierarchical buckets, asks Google's control API what each bucket is, not
+    the emulator)."""
+    import gcsfs
+    import gcsfs.core
+
+    logging.getLogger("gcsfs").addHandler(logging.NullHandler())
+    emulator = bool(os.environ.get(GCS_EMULATOR))
+    cls = _bounded_retries(gcsfs.core.GCSFileSystem if emulator else gcsfs.GCSFileSystem)
+    return cls(**_options("gs"), **({"token": "anon"} if emulator else {}))
+
+
+def _bound_azure(fs: Any) -> None:
+    """Give adlfs's client (and so every container and blob client it makes, which
+    share its pipeline) ATTEMPTS tries a second apart and CONNECT_TIMEOUT_S to connect:
+    the Azure SDK's own are 4 tries 15 s and more apart and 20 s, over a minute for an
+    endpoint that does not answer, and adlfs passes no options to the client it makes."""
+    config = fs.service_client._config
+    policy = config.retry_policy  # the SDK's ExponentialRetry
+    for kind in ("total", "connect", "read", "status"):
+        setattr(policy, f"{kind}_retries", ATTEMPTS - 1)
+    policy.initial_backoff, policy.random_jitter_range = 1, 0.5
+    config.transport.connection_config.timeout = CONNECT_TIMEOUT_S
+    config.transport.connection_config.read_timeout = READ_TIMEOUT_S
+
+
+@functools.cache
+def _bounded_retries(base: type) -> type:
+    """Return a subclass of gcsfs's file system `base` whose requests are tried ATTEMPTS
+    times."""
+    from gcsfs.retry import retry_request
+
+    request = retry_request(retries=ATTEMPTS)(base._request.__wrapped__)  # type: ignore[attr-defined]
+    return type(base.__name__, (base,), {"_request": request})
 
 
 @contextlib.contextmanager

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
 import shutil
@@ -16,7 +17,7 @@ import numpy.typing as npt
 import pytest
 from google.protobuf.message import Message
 from mcap.reader import make_reader
-from storage_servers import S3Server
+from storage_servers import AZURITE, AzuriteServer, GcsServer, S3Server
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 KITTI = DATA / "kitti"
@@ -149,6 +150,21 @@ def both_cameras_0052(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@contextlib.contextmanager
+def environment(env: dict[str, str]) -> Iterator[None]:
+    """Set `env` in this process's environment while the block lasts, as a user's would."""
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
 @pytest.fixture(scope="session")
 def s3(tmp_path_factory: pytest.TempPathFactory) -> Iterator[S3Server]:
     """moto's S3 server, its own process on 127.0.0.1, with a bucket `fleet`; this
@@ -157,15 +173,37 @@ def s3(tmp_path_factory: pytest.TempPathFactory) -> Iterator[S3Server]:
     require_module("s3fs", "s3fs is not installed (pip install 'mcapfuse[s3]')")
     require_module("moto.server", "moto's server is not installed (pip install 'moto[server]')")
 
-    with S3Server(tmp_path_factory.mktemp("moto") / "moto.log") as server:
-        saved = {k: os.environ.get(k) for k in server.env}
-        os.environ.update(server.env)
+    with S3Server(tmp_path_factory.mktemp("moto") / "moto.log") as server, environment(server.env):
         server.client().create_bucket(Bucket="fleet")
-        try:
-            yield server
-        finally:
-            for key, value in saved.items():
-                if value is None:
-                    os.environ.pop(key, None)
-                else:
-                    os.environ[key] = value
+        yield server
+
+
+@pytest.fixture(scope="session")
+def gcs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GcsServer]:
+    """gcp-storage-emulator, its own process on 127.0.0.1, with a bucket `fleet`; this
+    process's environment points gcsfs at it (STORAGE_EMULATOR_HOST) while the session
+    lasts."""
+    require_module("gcsfs", "gcsfs is not installed (pip install 'mcapfuse[gcs]')")
+    require_module(
+        "gcp_storage_emulator", "the GCS emulator is not installed (pip install -e '.[test]')"
+    )
+    with (
+        GcsServer(tmp_path_factory.mktemp("gcs") / "gcs.log", "fleet") as server,
+        environment(server.env),
+    ):
+        yield server
+
+
+@pytest.fixture(scope="session")
+def azure(tmp_path_factory: pytest.TempPathFactory) -> Iterator[AzuriteServer]:
+    """Azurite's blob service, its own process on 127.0.0.1, with a container `fleet`;
+    this process's environment points adlfs at it (AZURE_STORAGE_CONNECTION_STRING)
+    while the session lasts."""
+    require_module("adlfs", "adlfs is not installed (pip install 'mcapfuse[azure]')")
+    if shutil.which("node") is None or not (AZURITE / "azurite-blob").exists():
+        missing("Azurite is not installed (npm ci --prefix tools/azurite; .ci/run does it)")
+    with (
+        AzuriteServer(tmp_path_factory.mktemp("azurite") / "azurite.log", "fleet") as server,
+        environment(server.env),
+    ):
+        yield server

@@ -1,17 +1,25 @@
-"""Servers the storage tests read and write through: moto's S3 server as its own
-process, and a small HTTP file server that answers range requests.
+"""Servers the storage tests read and write through: emulators of S3, GCS and Azure
+Blob Storage, each its own process, and a small HTTP file server that answers range
+requests.
 
 `S3Server` runs `python -m moto.server` on 127.0.0.1 (a free port) and gives the
 environment a client needs (AWS_ENDPOINT_URL and test credentials, as botocore reads
-them). `RangeServer` serves a folder over plain http:// (the https:// path of fsspec,
+them). `GcsServer` runs gcp-storage-emulator (GCS's JSON API, in memory; gcsfs finds it
+by STORAGE_EMULATOR_HOST); `AzuriteServer` runs Azurite's blob service (Node.js, in
+memory, npm's package under tools/azurite; adlfs finds it by
+AZURE_STORAGE_CONNECTION_STRING with the emulator's well-known account). Each has
+`keys` and `get` to see what is in a bucket without mcapfuse: GCS's JSON API by
+urllib, Azure's SDK. `RangeServer` serves a folder over plain http:// (the https:// path of fsspec,
 without a certificate): HEAD gives the size, GET honours `Range: bytes=a-b` with 206,
 and every request's bytes are counted, so a test can tell how much a reader fetched.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
+import shutil
 import socket
 import subprocess
 import sys
@@ -20,15 +28,26 @@ import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Self
+from urllib.parse import quote
+from urllib.request import urlopen
 
-__all__ = ["RangeServer", "S3Server", "free_port"]
+__all__ = ["AZURITE", "AzuriteServer", "GcsServer", "RangeServer", "S3Server", "free_port"]
 
 CREDENTIALS = {
     "AWS_ACCESS_KEY_ID": "testing",
     "AWS_SECRET_ACCESS_KEY": "testing",
     "AWS_DEFAULT_REGION": "us-east-1",
 }
+
+
+# Azurite's blob service, as `npm ci --prefix tools/azurite` installs it (.ci/run).
+AZURITE = Path(__file__).resolve().parents[1] / "tools" / "azurite" / "node_modules" / ".bin"
+# The account and key every Azure Storage emulator takes (published by Microsoft).
+AZURE_ACCOUNT = "devstoreaccount1"
+AZURE_KEY = (
+    "Eby8vdM02xNOcqFlqUwJPLlmEtlCDXJ1OUzFT50uSRZ6IFsuFq2UVErCz4I6tq/K1SZFPTOtr/KBHBeksoGMGw=="
+)
 
 
 def free_port() -> int:
@@ -38,7 +57,50 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-class S3Server:
+class ServerProcess:
+    """The server `name` run as a child process (`argv`) on 127.0.0.1:`port`, its output
+    in `log`, in the log's folder; up once it accepts a connection (within 60 s, else
+    RuntimeError)."""
+
+    def __init__(
+        self, name: str, argv: list[str], port: int, log: Path, env: dict[str, str]
+    ) -> None:
+        self.port = port
+        self._log = log.open("wb")
+        self.process = subprocess.Popen(
+            argv, stdout=self._log, stderr=self._log, env=env, cwd=log.parent
+        )
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                if self.process.poll() is not None or time.monotonic() > deadline:
+                    self.close()
+                    raise RuntimeError(f"{name} did not start; see {log}") from None
+                time.sleep(0.1)
+
+    def close(self) -> None:
+        """Stop the server."""
+        self.process.terminate()
+        try:
+            self.process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+        self._log.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, t: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+class S3Server(ServerProcess):
     """moto's S3 server as a child process; `env` is what a client's environment needs.
 
     With `enforce_auth`, every request is checked against moto's IAM (which knows no
@@ -46,29 +108,14 @@ class S3Server:
     """
 
     def __init__(self, log: Path, *, enforce_auth: bool = False) -> None:
-        self.port = free_port()
-        self.endpoint = f"http://127.0.0.1:{self.port}"
+        port = free_port()
+        self.endpoint = f"http://127.0.0.1:{port}"
         self.env = {**CREDENTIALS, "AWS_ENDPOINT_URL": self.endpoint}
         child_env = {**os.environ, **self.env}
         if enforce_auth:
             child_env["INITIAL_NO_AUTH_ACTION_COUNT"] = "0"
-        self._log = log.open("wb")
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(self.port)],
-            stdout=self._log,
-            stderr=self._log,
-            env=child_env,
-        )
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                socket.create_connection(("127.0.0.1", self.port), timeout=1).close()
-                break
-            except OSError:
-                if self.process.poll() is not None or time.monotonic() > deadline:
-                    self.close()
-                    raise RuntimeError(f"moto's S3 server did not start; see {log}") from None
-                time.sleep(0.1)
+        argv = [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)]
+        super().__init__("moto's S3 server", argv, port, log, child_env)
 
     def client(self) -> Any:
         """Return a boto3 S3 client of this server (to make buckets, list what is there)."""
@@ -89,23 +136,87 @@ class S3Server:
         )
         return sorted(o["Key"] for page in pages for o in page.get("Contents", []))
 
-    def close(self) -> None:
-        """Stop the server."""
-        self.process.terminate()
-        try:
-            self.process.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
-        self._log.close()
 
-    def __enter__(self) -> S3Server:
-        return self
+class GcsServer(ServerProcess):
+    """gcp-storage-emulator as a child process, in memory, with the bucket `bucket`;
+    `env` points gcsfs (and google-cloud-storage) at it."""
 
-    def __exit__(
-        self, t: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
+    def __init__(self, log: Path, bucket: str) -> None:
+        port = free_port()
+        self.endpoint = f"http://127.0.0.1:{port}"
+        self.env = {"STORAGE_EMULATOR_HOST": self.endpoint}
+        argv = [sys.executable, "-m", "gcp_storage_emulator", "start", "--in-memory"]
+        argv += ["--host", "127.0.0.1", "--port", str(port), "--default-bucket", bucket]
+        super().__init__("gcp-storage-emulator", argv, port, log, dict(os.environ))
+
+    def keys(self, bucket: str, prefix: str = "") -> list[str]:
+        """Return the names of the objects in `bucket` below `prefix`, sorted (JSON API)."""
+        names: list[str] = []
+        token = ""
+        while True:
+            query = f"prefix={quote(prefix, safe='')}&pageToken={quote(token, safe='')}"
+            with urlopen(f"{self.endpoint}/storage/v1/b/{bucket}/o?{query}") as r:
+                page = json.load(r)
+            names += [item["name"] for item in page.get("items", [])]
+            token = page.get("nextPageToken", "")
+            if not token:
+                return sorted(names)
+
+    def get(self, bucket: str, key: str) -> bytes:
+        """Return an object's bytes (JSON API, alt=media)."""
+        url = f"{self.endpoint}/download/storage/v1/b/{bucket}/o/{quote(key, safe='')}?alt=media"
+        with urlopen(url) as r:
+            return bytes(r.read())
+
+    def put(self, bucket: str, key: str, path: Path) -> None:
+        """Upload a local file to `key` (JSON API, a media upload)."""
+        url = f"{self.endpoint}/upload/storage/v1/b/{bucket}/o?uploadType=media&name={quote(key)}"
+        with urlopen(url, data=path.read_bytes()) as r:
+            r.read()
+
+
+class AzuriteServer(ServerProcess):
+    """Azurite's blob service as a child process, in memory (no telemetry), with the
+    container `container`; `env` is the connection string adlfs (and the SDK) read."""
+
+    def __init__(self, log: Path, container: str) -> None:
+        port = free_port()
+        node = shutil.which("node")
+        if node is None:
+            raise FileNotFoundError("node")
+        self.env = {
+            "AZURE_STORAGE_CONNECTION_STRING": (
+                f"DefaultEndpointsProtocol=http;AccountName={AZURE_ACCOUNT};"
+                f"AccountKey={AZURE_KEY};BlobEndpoint=http://127.0.0.1:{port}/{AZURE_ACCOUNT};"
+            )
+        }
+        argv = [node, str(AZURITE / "azurite-blob"), "--blobHost", "127.0.0.1"]
+        argv += ["--blobPort", str(port), "--inMemoryPersistence", "--disableTelemetry"]
+        # The SDK of PyPI may speak an API version newer than this Azurite knows.
+        argv += ["--skipApiVersionCheck", "--silent"]
+        super().__init__("Azurite", argv, port, log, dict(os.environ))
+        self.service().create_container(container)
+
+    def service(self) -> Any:
+        """Return a client of the blob service (azure-storage-blob, not adlfs)."""
+        from azure.storage.blob import BlobServiceClient
+
+        return BlobServiceClient.from_connection_string(self.env["AZURE_STORAGE_CONNECTION_STRING"])
+
+    def keys(self, container: str, prefix: str = "") -> list[str]:
+        """Return the names of the blobs in `container` below `prefix`, sorted."""
+        blobs = self.service().get_container_client(container).list_blobs(prefix)
+        return sorted(b.name for b in blobs)
+
+    def get(self, container: str, key: str) -> bytes:
+        """Return a blob's bytes."""
+        blob = self.service().get_blob_client(container, key)
+        return bytes(blob.download_blob().readall())
+
+    def put(self, container: str, key: str, path: Path) -> None:
+        """Upload a local file to the blob `key`."""
+        with path.open("rb") as f:
+            self.service().get_blob_client(container, key).upload_blob(f, overwrite=True)
 
 
 class RangeServer:
