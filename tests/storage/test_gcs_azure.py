@@ -25,18 +25,19 @@ from pathlib import Path
 from typing import Protocol
 
 import pytest
-from storage_servers import AzuriteServer, free_port
+from storage_servers import AzuriteServer, GcsServer, free_port
 from test_fuse import messages_and_records
 
 from mcapfuse import storage
 from mcapfuse.atomic import write_atomic
 from mcapfuse.errors import StorageError
 from mcapfuse.storage import location
-from storage.test_storage import ROOT, clean_0052, one_error_line, run
+from storage.test_storage import ROOT, clean_0052, one_error_line, run, run_in_child
 
 __all__ = ["clean_0052"]  # the module's fixture: 10 real frames of drive 0052
 
 BUCKET = "fleet"
+AZURE_ENV = "AZURE_STORAGE_CONNECTION_STRING"
 SCHEMES = ["gs", "az"]
 
 
@@ -150,18 +151,23 @@ def test_missing_object_and_bucket_are_one_line(
     assert store.keys(BUCKET, "out/x") == []
 
 
-def test_unreachable_endpoint_fails_quickly(
-    store: Store, scheme: str, tmp_path: Path, fresh: None, monkeypatch: pytest.MonkeyPatch
+def test_unreachable_endpoints_fail_quickly_in_one_line(
+    gcs: GcsServer, azure: AzuriteServer, tmp_path: Path
 ) -> None:
+    """gs:// and az:// with no one at their endpoints, in a process of its own: the
+    storage libraries log each failure, which pytest's handler would catch here."""
     dead = f"http://127.0.0.1:{free_port()}"  # no one there
-    if scheme == "gs":
-        monkeypatch.setenv("STORAGE_EMULATOR_HOST", dead)
-    else:
-        text = os.environ["AZURE_STORAGE_CONNECTION_STRING"]
-        endpoint = re.sub(r"BlobEndpoint=http://[^/]+", f"BlobEndpoint={dead}", text)
-        monkeypatch.setenv("AZURE_STORAGE_CONNECTION_STRING", endpoint)
-    url = f"{scheme}://{BUCKET}/in/clean.mcap"
-    one_error_line(["fuse", url, "-o", str(tmp_path / "x.mcap")], url, within_s=15)
+    env = {**os.environ, "STORAGE_EMULATOR_HOST": dead}
+    env["AZURE_STORAGE_CONNECTION_STRING"] = re.sub(
+        r"BlobEndpoint=http://[^/]+", f"BlobEndpoint={dead}", azure.env[AZURE_ENV]
+    )
+    urls = [f"{scheme}://{BUCKET}/in/clean.mcap" for scheme in SCHEMES]
+    runs = run_in_child([["fuse", url, "-o", str(tmp_path / "x.mcap")] for url in urls], env)
+    for url, child in zip(urls, runs, strict=True):
+        lines = child.stderr.strip().splitlines()
+        assert child.code == 2, child.stderr
+        assert len(lines) == 1 and lines[0].startswith(f"mcapfuse: error: cannot reach {url}: ")
+        assert child.seconds < 10, f"{child.seconds:.1f} s: {lines[0]}"
     assert list(tmp_path.iterdir()) == []
 
 
@@ -170,11 +176,9 @@ def test_a_wrong_azure_key_is_one_line(
 ) -> None:
     """Azurite checks each request's signature (the GCS emulator takes any request: it
     has no credentials to deny)."""
-    text = azure.env["AZURE_STORAGE_CONNECTION_STRING"]
+    text = azure.env[AZURE_ENV]
     wrong = base64.b64encode(b"not the account's key").decode()
-    monkeypatch.setenv(
-        "AZURE_STORAGE_CONNECTION_STRING", re.sub(r"AccountKey=[^;]+", f"AccountKey={wrong}", text)
-    )
+    monkeypatch.setenv(AZURE_ENV, re.sub(r"AccountKey=[^;]+", f"AccountKey={wrong}", text))
     url = f"az://{BUCKET}/in/clean.mcap"
     one_error_line(["fuse", url, "-o", str(tmp_path / "x.mcap")], url)
     one_error_line(["fleet", "report", f"az://{BUCKET}/out"], f"az://{BUCKET}/out")

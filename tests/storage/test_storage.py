@@ -18,6 +18,7 @@ import textwrap
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
 from conftest import DRIVE_0052, require
@@ -36,6 +37,52 @@ def run(argv: list[str]) -> tuple[int, str, str]:
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main(argv)
     return code, out.getvalue(), err.getvalue()
+
+
+# A child that runs each command line it is given (as JSON), the modules named made
+# impossible to import; it says on stderr where each run ends, on stdout each one's
+# exit status and seconds.
+CHILD = textwrap.dedent(
+    """
+    import json, sys, time
+    for name in json.loads(sys.argv[2]):
+        sys.modules[name] = None
+    from mcapfuse.cli import main
+
+    for argv in json.loads(sys.argv[1]):
+        start = time.monotonic()
+        code = main(argv)
+        print(code, time.monotonic() - start, flush=True)
+        print("--", file=sys.stderr, flush=True)
+    """
+)
+
+
+class ChildRun(NamedTuple):
+    """What a command line run by run_in_child gave."""
+
+    code: int
+    stderr: str
+    seconds: float
+
+
+def run_in_child(
+    argvs: list[list[str]], env: dict[str, str] | None = None, hidden: tuple[str, ...] = ()
+) -> list[ChildRun]:
+    """Run the command lines one after the other in one new process (with `env`, and
+    the modules `hidden` not importable); return what each gave, all its stderr (what
+    the storage libraries log too: pytest's handler would catch that in this process)."""
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD, json.dumps(argvs), json.dumps(hidden)],
+        capture_output=True,
+        text=True,
+        env={**(env or os.environ), "PYTHONPATH": str(ROOT)},
+        check=True,
+    )
+    *errors, rest = out.stderr.split("--\n")
+    assert rest == "" and len(errors) == len(argvs), out.stderr
+    timed = [line.split() for line in out.stdout.splitlines()]
+    return [ChildRun(int(t[0]), e, float(t[1])) for t, e in zip(timed, errors, strict=True)]
 
 
 def fresh_filesystems() -> None:
@@ -274,11 +321,14 @@ def test_local_runs_do_not_import_the_storage_libraries(clean_0052: Path) -> Non
 
 
 def test_a_scheme_without_its_library_names_the_extra(tmp_path: Path) -> None:
-    import importlib.util
-
-    if importlib.util.find_spec("gcsfs") is not None:
-        pytest.skip("gcsfs is installed here: the message for its absence cannot be seen")
-    one_error_line(["fuse", "gs://bucket/d.mcap", "-o", str(tmp_path / "x.mcap")], "mcapfuse[gcs]")
+    """In a process where gcsfs and adlfs cannot be imported, as without the extras."""
+    argvs = [["fuse", url, "-o", str(tmp_path / "x.mcap")] for url in ("gs://b/d", "az://b/d")]
+    runs = run_in_child(argvs, hidden=("gcsfs", "adlfs"))
+    for extra, child in zip(("gcs", "azure"), runs, strict=True):
+        lines = child.stderr.strip().splitlines()
+        assert child.code == 2, child.stderr
+        assert len(lines) == 1 and lines[0].startswith("mcapfuse: error: "), child.stderr
+        assert f"pip install 'mcapfuse[{extra}]'" in lines[0]
     assert list(tmp_path.iterdir()) == []
 
 
