@@ -32,9 +32,7 @@ from mcapfuse import storage
 from mcapfuse.atomic import write_atomic
 from mcapfuse.errors import StorageError
 from mcapfuse.storage import location
-from storage.test_storage import ROOT, clean_0052, one_error_line, run, run_in_child
-
-__all__ = ["clean_0052"]  # the module's fixture: 10 real frames of drive 0052
+from storage.test_storage import ROOT, one_error_line, run, run_in_child
 
 BUCKET = "fleet"
 AZURE_ENV = "AZURE_STORAGE_CONNECTION_STRING"
@@ -70,14 +68,6 @@ def store(scheme: str, request: pytest.FixtureRequest) -> Store:
     """The emulator of `scheme`, running, with its bucket `fleet`."""
     server: Store = request.getfixturevalue({"gs": "gcs", "az": "azure"}[scheme])
     return server
-
-
-@pytest.fixture(scope="module")
-def local_fused(clean_0052: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Frames 0-9 of drive 0052 fused locally."""
-    local = tmp_path_factory.mktemp("local") / "d52_fused.mcap"
-    assert run(["fuse", str(clean_0052), "-o", str(local), "--quiet"])[0] == 0
-    return local
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import NamedTuple
 
 import pytest
-from conftest import DRIVE_0052, require
 from storage_servers import RangeServer, S3Server
 
 from mcapfuse.cli import main
@@ -101,29 +100,14 @@ def get(s3: S3Server, key: str) -> bytes:
 
 
 @pytest.fixture(scope="module")
-def clean_0052(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The first 10 real frames of drive 0052, colour camera only (quick to fuse)."""
-    from mcapfuse.convert import ConvertOptions, convert
-
-    require(DRIVE_0052)
-    out = tmp_path_factory.mktemp("short_0052") / "clean.mcap"
-    convert(DRIVE_0052, out, ConvertOptions(cameras=("02",), frames=(0, 10)))
-    return out
-
-
-@pytest.fixture(scope="module")
-def fused(
-    s3: S3Server, clean_0052: Path, tmp_path_factory: pytest.TempPathFactory
-) -> dict[str, Path]:
+def fused(s3: S3Server, clean_0052: Path, local_fused: Path) -> dict[str, Path]:
     """Frames 0-9 of drive 0052 fused locally, and from s3://fleet/in/ into s3://fleet/out/."""
-    local = tmp_path_factory.mktemp("local") / "d52_fused.mcap"
-    assert run(["fuse", str(clean_0052), "-o", str(local), "--quiet"])[0] == 0
     # The same file name as the local input: the run record names it.
     s3.client().upload_file(str(clean_0052), BUCKET, f"in/{clean_0052.name}")
     url = f"s3://fleet/in/{clean_0052.name}"
     code, _, err = run(["fuse", url, "-o", "s3://fleet/out/d52_fused.mcap", "--quiet"])
     assert code == 0, err
-    return {"input": clean_0052, "local": local}
+    return {"input": clean_0052, "local": local_fused}
 
 
 def test_fuse_from_and_to_s3_is_the_local_run_byte_for_byte(
