@@ -12,9 +12,10 @@ Object storage goes through fsspec and the library of each scheme (s3fs, gcsfs, 
 the extras `mcapfuse[s3]`, `[gcs]`, `[azure]`, `[cloud]`), imported only when a URL is
 used, so local runs do not pay their import. Credentials and endpoints come from the
 environment as those libraries read it (AWS_ENDPOINT_URL, AWS_ACCESS_KEY_ID, ...,
-GOOGLE_APPLICATION_CREDENTIALS, AZURE_STORAGE_CONNECTION_STRING). Connections time out
-after CONNECT_TIMEOUT_S and are retried a couple of times, not for minutes: a wrong
-endpoint or a denied key is one `StorageError` line naming the URL, quickly.
+GOOGLE_APPLICATION_CREDENTIALS, STORAGE_EMULATOR_HOST, AZURE_STORAGE_CONNECTION_STRING).
+Connections time out after CONNECT_TIMEOUT_S and requests are tried ATTEMPTS times, not
+for minutes: a wrong endpoint or a denied key is one `StorageError` line naming the URL,
+quickly.
 
 Reads stream: a file is read through a read-ahead cache of READ_BLOCK bytes, one range
 request at a time (the MCAP reader seeks to the footer and summary, then reads chunk
@@ -493,7 +494,10 @@ def _gcs_filesystem() -> Any:
     logging.getLogger("gcsfs").addHandler(logging.NullHandler())
     emulator = bool(os.environ.get(GCS_EMULATOR))
     cls = _bounded_retries(gcsfs.core.GCSFileSystem if emulator else gcsfs.GCSFileSystem)
-    return cls(**_options("gs"), **({"token": "anon"} if emulator else {}))
+    # One instance per scheme, cached by _filesystem, not by fsspec: forgetting it there
+    # (cache_clear) makes the next one from the environment anew.
+    options = {**_options("gs"), **({"token": "anon"} if emulator else {})}
+    return cls(skip_instance_cache=True, **options)
 
 
 def _bound_azure(fs: Any) -> None:

@@ -50,10 +50,8 @@ class Store(Protocol):
 def fresh_filesystems() -> None:
     """Forget the file systems made so far, so the next URL reads the environment anew."""
     import adlfs
-    import gcsfs.core
 
-    storage._filesystem.cache_clear()
-    gcsfs.core.GCSFileSystem.clear_instance_cache()
+    storage._filesystem.cache_clear()  # gcsfs's too: mcapfuse keeps it, not fsspec
     adlfs.AzureBlobFileSystem.clear_instance_cache()
 
 
