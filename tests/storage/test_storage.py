@@ -18,9 +18,9 @@ import textwrap
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
-from conftest import DRIVE_0052, require
 from storage_servers import RangeServer, S3Server
 
 from mcapfuse.cli import main
@@ -36,6 +36,52 @@ def run(argv: list[str]) -> tuple[int, str, str]:
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main(argv)
     return code, out.getvalue(), err.getvalue()
+
+
+# A child that runs each command line it is given (as JSON), the modules named made
+# impossible to import; it says on stderr where each run ends, on stdout each one's
+# exit status and seconds.
+CHILD = textwrap.dedent(
+    """
+    import json, sys, time
+    for name in json.loads(sys.argv[2]):
+        sys.modules[name] = None
+    from mcapfuse.cli import main
+
+    for argv in json.loads(sys.argv[1]):
+        start = time.monotonic()
+        code = main(argv)
+        print(code, time.monotonic() - start, flush=True)
+        print("--", file=sys.stderr, flush=True)
+    """
+)
+
+
+class ChildRun(NamedTuple):
+    """What a command line run by run_in_child gave."""
+
+    code: int
+    stderr: str
+    seconds: float
+
+
+def run_in_child(
+    argvs: list[list[str]], env: dict[str, str] | None = None, hidden: tuple[str, ...] = ()
+) -> list[ChildRun]:
+    """Run the command lines one after the other in one new process (with `env`, and
+    the modules `hidden` not importable); return what each gave, all its stderr (what
+    the storage libraries log too: pytest's handler would catch that in this process)."""
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD, json.dumps(argvs), json.dumps(hidden)],
+        capture_output=True,
+        text=True,
+        env={**(env or os.environ), "PYTHONPATH": str(ROOT)},
+        check=True,
+    )
+    *errors, rest = out.stderr.split("--\n")
+    assert rest == "" and len(errors) == len(argvs), out.stderr
+    timed = [line.split() for line in out.stdout.splitlines()]
+    return [ChildRun(int(t[0]), e, float(t[1])) for t, e in zip(timed, errors, strict=True)]
 
 
 def fresh_filesystems() -> None:
@@ -54,29 +100,14 @@ def get(s3: S3Server, key: str) -> bytes:
 
 
 @pytest.fixture(scope="module")
-def clean_0052(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The first 10 real frames of drive 0052, colour camera only (quick to fuse)."""
-    from mcapfuse.convert import ConvertOptions, convert
-
-    require(DRIVE_0052)
-    out = tmp_path_factory.mktemp("short_0052") / "clean.mcap"
-    convert(DRIVE_0052, out, ConvertOptions(cameras=("02",), frames=(0, 10)))
-    return out
-
-
-@pytest.fixture(scope="module")
-def fused(
-    s3: S3Server, clean_0052: Path, tmp_path_factory: pytest.TempPathFactory
-) -> dict[str, Path]:
+def fused(s3: S3Server, clean_0052: Path, local_fused: Path) -> dict[str, Path]:
     """Frames 0-9 of drive 0052 fused locally, and from s3://fleet/in/ into s3://fleet/out/."""
-    local = tmp_path_factory.mktemp("local") / "d52_fused.mcap"
-    assert run(["fuse", str(clean_0052), "-o", str(local), "--quiet"])[0] == 0
     # The same file name as the local input: the run record names it.
     s3.client().upload_file(str(clean_0052), BUCKET, f"in/{clean_0052.name}")
     url = f"s3://fleet/in/{clean_0052.name}"
     code, _, err = run(["fuse", url, "-o", "s3://fleet/out/d52_fused.mcap", "--quiet"])
     assert code == 0, err
-    return {"input": clean_0052, "local": local}
+    return {"input": clean_0052, "local": local_fused}
 
 
 def test_fuse_from_and_to_s3_is_the_local_run_byte_for_byte(
@@ -274,11 +305,14 @@ def test_local_runs_do_not_import_the_storage_libraries(clean_0052: Path) -> Non
 
 
 def test_a_scheme_without_its_library_names_the_extra(tmp_path: Path) -> None:
-    import importlib.util
-
-    if importlib.util.find_spec("gcsfs") is not None:
-        pytest.skip("gcsfs is installed here: the message for its absence cannot be seen")
-    one_error_line(["fuse", "gs://bucket/d.mcap", "-o", str(tmp_path / "x.mcap")], "mcapfuse[gcs]")
+    """In a process where gcsfs and adlfs cannot be imported, as without the extras."""
+    argvs = [["fuse", url, "-o", str(tmp_path / "x.mcap")] for url in ("gs://b/d", "az://b/d")]
+    runs = run_in_child(argvs, hidden=("gcsfs", "adlfs"))
+    for extra, child in zip(("gcs", "azure"), runs, strict=True):
+        lines = child.stderr.strip().splitlines()
+        assert child.code == 2, child.stderr
+        assert len(lines) == 1 and lines[0].startswith("mcapfuse: error: "), child.stderr
+        assert f"pip install 'mcapfuse[{extra}]'" in lines[0]
     assert list(tmp_path.iterdir()) == []
 
 
