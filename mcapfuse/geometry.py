@@ -9,7 +9,7 @@ from __future__ import annotations
 import bisect
 import itertools
 from collections import defaultdict, deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -267,6 +267,10 @@ class TransformTree:
         return T
 
 
+#: A coordinate of N points: float32 (a scan's own) or float64.
+_Column = npt.NDArray[np.float32] | npt.NDArray[np.float64]
+
+
 @dataclass(frozen=True)
 class Projection:
     """Where the points of a scan land in an image.
@@ -274,13 +278,30 @@ class Projection:
     `index` (M,) indexes the valid points of the input, `uv` (M, 2) float pixels,
     `depth_m` (M,) camera Z. A point is valid when Z > 0 and 0 <= u < W, 0 <= v < H.
     `front` indexes the points with Z > 0 wherever they land (a superset of `index`,
-    ascending).
+    ascending). `front_camera`, when set, holds the camera-frame X, Y, Z of the `front`
+    points (float64), so that `landing` can place them in another camera of the same
+    frame without transforming them again.
     """
 
     index: npt.NDArray[np.intp]
     uv: FloatArray
     depth_m: FloatArray
     front: npt.NDArray[np.intp]
+    front_camera: tuple[FloatArray, FloatArray, FloatArray] | None = field(
+        default=None, repr=False, compare=False
+    )
+
+    def landing(self, camera: CameraModel) -> npt.NDArray[np.intp]:
+        """Return the indices (ascending) of the points that land in `camera`, a camera of
+        the frame this projection was made in (such as the same one widened): those
+        `project_points` with the same points and extrinsic would return as `index`.
+        Raises ValueError when the projection keeps no `front_camera`, CalibrationError
+        as `project_points` does."""
+        if self.front_camera is None:
+            raise ValueError("this projection keeps no camera-frame coordinates")
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            inside = _inside(self.front_camera, camera, lens_for(camera))
+        return self.front[inside]
 
 
 def project_points(
@@ -308,18 +329,48 @@ def project_points(
     # x and y are only computed for points in front of the camera. NaN or infinite
     # points fail the comparisons below (NaN compares false), so they never count.
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        zc = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + t[2]
+        zc = _row(R[2], t[2], x, y, z)
         front = np.flatnonzero(zc > 0)
         xf, yf, zf = x[front], y[front], z[front]
-        cam = (
-            R[0, 0] * xf + R[0, 1] * yf + R[0, 2] * zf + t[0],
-            R[1, 0] * xf + R[1, 1] * yf + R[1, 2] * zf + t[1],
-            zc[front],
-        )
+        cam = (_row(R[0], t[0], xf, yf, zf), _row(R[1], t[1], xf, yf, zf), zc[front])
         u, v, in_field = _pixels(cam, camera, lens)
-        inside = in_field & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
+        inside = _within(u, v, in_field, camera)
     uv_in = np.stack([u[inside], v[inside]], axis=1)
-    return Projection(index=front[inside], uv=uv_in, depth_m=cam[2][inside], front=front)
+    return Projection(
+        index=front[inside], uv=uv_in, depth_m=cam[2][inside], front=front, front_camera=cam
+    )
+
+
+def _row(M: FloatArray, c: float, x: _Column, y: _Column, z: _Column) -> FloatArray:
+    """Return M[0] x + M[1] y + M[2] z + c in float64, summed left to right (as the plain
+    expression does, bit for bit), in one buffer: no temporary array per term."""
+    out = np.multiply(x, M[0], dtype=np.float64)
+    term = np.multiply(y, M[1], dtype=np.float64)
+    out += term
+    np.multiply(z, M[2], out=term, dtype=np.float64)
+    out += term
+    out += c
+    return out
+
+
+def _within(
+    u: FloatArray, v: FloatArray, in_field: npt.NDArray[np.bool_] | bool, camera: CameraModel
+) -> npt.NDArray[np.bool_]:
+    """Return which pixels are valid: in the lens's field and 0 <= u < W, 0 <= v < H."""
+    inside = (u >= 0) & (u < camera.width)
+    inside &= v >= 0
+    inside &= v < camera.height
+    if in_field is not True:
+        inside &= in_field
+    return inside
+
+
+def _inside(
+    cam: tuple[FloatArray, FloatArray, FloatArray], camera: CameraModel, lens: Lens | None
+) -> npt.NDArray[np.bool_]:
+    """Return which camera-frame points (X, Y, Z > 0) land in `camera` (`_within`)."""
+    u, v, in_field = _pixels(cam, camera, lens)
+    return _within(u, v, in_field, camera)
 
 
 def camera_pixels(
@@ -344,9 +395,11 @@ def _pixels(
     if lens is not None:
         return _distorted_pixels(cam, camera.K, lens)
     P = camera.P if np.any(camera.P) else np.hstack([camera.K, np.zeros((3, 1))])
-    w = P[2, 0] * cam[0] + P[2, 1] * cam[1] + P[2, 2] * cam[2] + P[2, 3]
-    u = (P[0, 0] * cam[0] + P[0, 1] * cam[1] + P[0, 2] * cam[2] + P[0, 3]) / w
-    v = (P[1, 0] * cam[0] + P[1, 1] * cam[1] + P[1, 2] * cam[2] + P[1, 3]) / w
+    w = _row(P[2, :3], P[2, 3], *cam)
+    u = _row(P[0, :3], P[0, 3], *cam)
+    u /= w
+    v = _row(P[1, :3], P[1, 3], *cam)
+    v /= w
     return u, v, True
 
 

@@ -32,7 +32,7 @@ from .alignment import (
     depth_discontinuities,
     edge_map,
     perturbation_scores,
-    points_near_view,
+    projection_near_view,
     scan_lines,
 )
 from .annotations import points_annotation_bytes
@@ -436,10 +436,9 @@ def _alignment(
     the scan's `ring` numbers, else found from those points' elevations (`scan_lines`),
     whatever order the points are stored in.
     """
-    # Of the points in front of the camera (proj.front): the others are nowhere near.
-    near = proj.front[
-        points_near_view(scan.xyz[proj.front], scan.T_cam_lidar, model, ALIGNMENT_MARGIN_DEG)
-    ]
+    # Of the points in front of the camera (proj.front, whose camera-frame coordinates
+    # the projection keeps): the others are nowhere near.
+    near = projection_near_view(proj, model, ALIGNMENT_MARGIN_DEG)
     pts = scan.xyz[near]
     lines = scan_lines(pts, ring=None if scan.ring is None else scan.ring[near])
     weights = depth_discontinuities(pts, lines=lines)

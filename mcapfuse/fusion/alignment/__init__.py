@@ -64,7 +64,13 @@ from .scanlines import (
     depth_discontinuities,
     scan_lines,
 )
-from .score import alignment_score, axis_rotation, perturbation_scores, points_near_view
+from .score import (
+    alignment_score,
+    axis_rotation,
+    perturbation_scores,
+    points_near_view,
+    projection_near_view,
+)
 
 __all__ = [
     "AT_LIMIT_CONFIDENCE",
@@ -108,5 +114,6 @@ __all__ = [
     "inverse_distance_transform",
     "perturbation_scores",
     "points_near_view",
+    "projection_near_view",
     "scan_lines",
 ]

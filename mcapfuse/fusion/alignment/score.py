@@ -12,11 +12,17 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from ...geometry import project_points
+from ...geometry import Projection, project_points
 from ...types import CameraModel, FloatArray
 from .edges import EdgeMap
 
-__all__ = ["alignment_score", "axis_rotation", "perturbation_scores", "points_near_view"]
+__all__ = [
+    "alignment_score",
+    "axis_rotation",
+    "perturbation_scores",
+    "points_near_view",
+    "projection_near_view",
+]
 
 
 def alignment_score(edge: EdgeMap, uv: npt.ArrayLike, weights: npt.ArrayLike) -> float:
@@ -121,6 +127,15 @@ def points_near_view(
     """Return the indices (ascending) of the (N, 3) points that land in the image widened
     on each side by as far as a rotation of `margin_deg` moves a pixel (see `_widened`)."""
     return project_points(xyz, T_cam_lidar, _widened(camera, margin_deg)).index
+
+
+def projection_near_view(
+    proj: Projection, camera: CameraModel, margin_deg: float
+) -> npt.NDArray[np.intp]:
+    """Return `points_near_view` of the points `proj` projected into `camera` (through
+    the same extrinsic), from the camera-frame coordinates it keeps: the same indices,
+    without transforming the points again. Raises ValueError when `proj` keeps none."""
+    return proj.landing(_widened(camera, margin_deg))
 
 
 def _widened(camera: CameraModel, angle_deg: float) -> CameraModel:
