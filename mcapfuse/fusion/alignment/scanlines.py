@@ -14,6 +14,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import find_peaks
 
+from ..sort import stable_argsort
+
 __all__ = [
     "DEPTH_GAMMA",
     "LASER_OFFSET_RANGE_M",
@@ -76,7 +78,7 @@ def depth_discontinuities(
     line = lines.line[valid]
     # One sort key: the line, then the azimuth shifted to [0, 2 pi] < 8.
     key = line * 8.0 + (azimuth + np.pi)
-    order = _break_ties(np.argsort(key, kind="stable"), key, range_m, z)
+    order = _break_ties(stable_argsort(key), key, range_m, z)
     range_m, line = range_m[order], line[order]
     step = _wrap(np.diff(azimuth[order]))
     jump = np.diff(range_m)  # r_{i+1} - r_i
@@ -261,11 +263,22 @@ def _sharpness(
     tries, count = offsets.shape
     width = 2 * reach + 1
     centre = np.rint(means[0] - offsets * means[1]).astype(np.intp)
-    drop = offsets.astype(np.float32)[:, line] * slope
-    cell = np.floor(base - drop).astype(np.intp) - centre[:, line]
-    near = np.abs(cell) <= reach
-    row = np.arange(tries)[:, None] * count + line
-    counts = np.bincount(((row * width) + reach + cell)[near], minlength=tries * count * width)
+    # Per (try, line): the bin a cell's count goes to is cell + first, where cell is the
+    # bin's place in its line's window (0 .. 2 reach when near) and first is the window's
+    # first bin in the flat histogram. One line (the whole scan) broadcasts, not gathers.
+    low = centre - reach
+    first = (np.arange(tries)[:, None] * count + np.arange(count)) * width
+    off32 = offsets.astype(np.float32)
+    by_line: slice | npt.NDArray[np.intp] = slice(0, 1) if count == 1 else line
+    drop = off32[:, by_line] * slope
+    np.subtract(base, drop, out=drop)
+    np.floor(drop, out=drop)
+    cell = drop.astype(np.intp)
+    cell -= low[:, by_line]
+    # The cells within reach, 0 .. 2 reach (a negative one is past it as unsigned).
+    near = cell.view(np.uintp) <= 2 * reach
+    cell += first[:, by_line]
+    counts = np.bincount(cell[near], minlength=tries * count * width)
     squares = np.square(counts, dtype=np.float64).reshape(tries, count, width)
     return np.asarray(squares.sum(axis=2), dtype=np.float64)
 
@@ -274,7 +287,9 @@ def _median5(values: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
     """Return the running median of 5 (the ends repeated)."""
     padded = np.pad(values, 2, mode="edge")
     windows = np.lib.stride_tricks.sliding_window_view(padded, 5)
-    return np.asarray(np.median(windows, axis=1), dtype=np.float32)
+    # The middle of each sorted window: np.median's value for an odd count (the offsets
+    # are never NaN), without its partition and mean per window.
+    return np.sort(windows, axis=1)[:, 2].astype(np.float32)
 
 
 def _elevation_lines(
