@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
@@ -320,7 +321,9 @@ def fuse_frame(task: FrameTask) -> FrameResult:
     # Scan lines are a sensor's own: the alignment is of the LiDAR with the most points
     # in the image (the first of equals), whose edges weigh most in the overlay.
     best = max(range(len(projections)), key=lambda i: len(projections[i].index))
-    alignment, evidence = _alignment(image, task.scans[best], model, projections[best])
+    # One grey image for the edge map and the image quality.
+    grey = np.asarray(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), np.uint8)
+    alignment, evidence = _alignment(grey, task.scans[best], model, projections[best])
     if views.panel is not None:  # labelled once its lower thirds are encoded
         label_panel(views.panel, metric_lines(task.frame_index, metrics, task.sync_offset_ms))
     points = b""
@@ -347,7 +350,7 @@ def fuse_frame(task: FrameTask) -> FrameResult:
         points=points,
         metrics=metrics,
         lidar=union_quality(task.scans),
-        quality=image_quality(image),
+        quality=image_quality(image, grey=grey),
         sync_offset_ms=task.sync_offset_ms,
         alignment=alignment,
         evidence=evidence,
@@ -425,9 +428,10 @@ def _draw(
 
 
 def _alignment(
-    image: npt.NDArray[np.uint8], scan: LidarScan, model: CameraModel, proj: Projection
+    grey: npt.NDArray[np.uint8], scan: LidarScan, model: CameraModel, proj: Projection
 ) -> tuple[FloatArray, AlignmentEvidence]:
-    """Score the recorded extrinsic and small rotations of it (Levinson and Thrun 2013).
+    """Score the recorded extrinsic and small rotations of it (Levinson and Thrun 2013),
+    on the image's (H, W) grey levels.
 
     Returns the `perturbation_scores` and what they rest on. Depth edges are looked for
     only among the points that land in the image widened by ALIGNMENT_MARGIN_DEG (about
@@ -443,7 +447,7 @@ def _alignment(
     lines = scan_lines(pts, ring=None if scan.ring is None else scan.ring[near])
     weights = depth_discontinuities(pts, lines=lines)
     edges = weights > 0
-    edge = edge_map(image, scale=EDGE_SCALE)
+    edge = edge_map(grey, scale=EDGE_SCALE)
     # proj.index (the points in the image) is a subset of near, both ascending.
     in_view = np.zeros(pts.shape[0], dtype=bool)
     in_view[np.searchsorted(near, proj.index)] = True

@@ -171,7 +171,9 @@ def lidar_quality(xyz: npt.ArrayLike, intensity: npt.ArrayLike | None) -> LidarQ
     )
 
 
-def image_quality(image_bgr: npt.NDArray[np.uint8]) -> ImageQuality:
+def image_quality(
+    image_bgr: npt.NDArray[np.uint8], *, grey: npt.NDArray[np.uint8] | None = None
+) -> ImageQuality:
     """Return the quality of an 8-bit image, (H, W, 3) BGR or (H, W) grey, at full size.
 
     brightness_mean: mean grey level 0..255; saturated_fraction: share of grey pixels
@@ -179,6 +181,7 @@ def image_quality(image_bgr: npt.NDArray[np.uint8]) -> ImageQuality:
     variance of the grey image's Laplacian (3x3 aperture); dark_channel_mean: mean over
     pixels of the minimum, over a 15x15 patch (clipped at the border), of the minimum
     over the colour channels, / 255 (He et al. 2009; for a grey image the grey level).
+    `grey`, the caller's cv2.COLOR_BGR2GRAY of a BGR image, saves converting it again.
     Raises ValueError for another dtype or shape.
     """
     img = np.asarray(image_bgr)
@@ -189,7 +192,8 @@ def image_quality(image_bgr: npt.NDArray[np.uint8]) -> ImageQuality:
     if img.ndim == 2:
         grey = channel_min = img
     elif img.ndim == 3 and img.shape[2] == 3:
-        grey = np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), np.uint8)
+        if grey is None:
+            grey = np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), np.uint8)
         channel_min = np.asarray(cv2.min(cv2.min(img[:, :, 0], img[:, :, 1]), img[:, :, 2]))
     else:
         raise ValueError(f"expected an (H, W) or (H, W, 3) image, got shape {img.shape}")
