@@ -210,6 +210,22 @@ def test_sharpness_and_dark_channel_match_references() -> None:
     assert q.contrast_rms == pytest.approx(float(grey.std()) / 255)
 
 
+
+def test_grey_given_by_the_caller_is_the_one_measured() -> None:
+    # The grey levels come from `grey` (the dark channel from the colours): the caller's
+    # cv2.COLOR_BGR2GRAY gives the numbers of the image alone, and another grey image
+    # gives its own brightness, contrast and sharpness.
+    rng = np.random.default_rng(12)
+    img = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    grey = np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), np.uint8)
+    assert image_quality(img, grey=grey) == image_quality(img)
+    other = rng.integers(0, 256, (37, 53), dtype=np.uint8)
+    q = image_quality(img, grey=other)
+    assert q.brightness_mean == pytest.approx(float(other.mean()))
+    assert q.contrast_rms == pytest.approx(float(other.std()) / 255)
+    assert q.sharpness == pytest.approx(reference_laplacian_variance(other))
+    assert q.dark_channel_mean == pytest.approx(reference_dark_channel_mean(img))
+
 def test_blur_lowers_sharpness() -> None:
     img = np.random.default_rng(2).integers(0, 256, (100, 120, 3), dtype=np.uint8)
     blurred = np.asarray(cv2.GaussianBlur(img, (7, 7), 2.0), np.uint8)
