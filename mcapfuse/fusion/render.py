@@ -19,7 +19,6 @@ import numpy as np
 import numpy.typing as npt
 
 from ..geometry import Projection
-from .sort import stable_argsort
 
 __all__ = [
     "Footprint",
@@ -61,6 +60,19 @@ def _disc_kernel(radius: int) -> npt.NDArray[np.uint8]:
     return (d[:, None] ** 2 + d[None, :] ** 2 <= radius * radius).astype(np.uint8)
 
 
+def _stable_argsort(values: npt.NDArray[np.float64]) -> npt.NDArray[np.intp]:
+    """Return np.argsort(values, kind="stable"), 4x faster when no two values are equal.
+
+    Without ties every sort gives the same order, and numpy's default (SIMD) sort is
+    4x faster than its stable one; with ties, the stable sort decides.
+    """
+    order = np.argsort(values)
+    ranked = values[order]
+    if np.any(ranked[1:] == ranked[:-1]):
+        return np.argsort(values, kind="stable")
+    return order
+
+
 def point_footprint(shape: Sequence[int], proj: Projection, *, radius: int = 2) -> Footprint:
     """Return which point is drawn at each covered pixel of an image of `shape` (H, W, ...).
 
@@ -80,7 +92,7 @@ def point_footprint(shape: Sequence[int], proj: Projection, *, radius: int = 2) 
     # within a disc around it, which is an erosion by the disc (its border never wins).
     # Ranks, and n for none, are exact in uint16 up to 65535 points (which OpenCV erodes
     # 3x faster than float32), in float32 below 2^24 points and in float64 beyond.
-    order = inside[stable_argsort(depth[inside])]
+    order = inside[_stable_argsort(depth[inside])]
     n = order.size
     dtype: type[np.uint16 | np.float32 | np.float64] = (
         np.uint16 if n < 2**16 else np.float32 if n < 2**24 else np.float64

@@ -14,8 +14,6 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import find_peaks
 
-from ..sort import stable_argsort
-
 __all__ = [
     "DEPTH_GAMMA",
     "LASER_OFFSET_RANGE_M",
@@ -78,7 +76,9 @@ def depth_discontinuities(
     line = lines.line[valid]
     # One sort key: the line, then the azimuth shifted to [0, 2 pi] < 8.
     key = line * 8.0 + (azimuth + np.pi)
-    order = _break_ties(stable_argsort(key), key, range_m, z)
+    # Stable: the points come mostly in order along their lines, which numpy's stable
+    # sort (timsort for floats) walks 3x faster than its default one.
+    order = _break_ties(np.argsort(key, kind="stable"), key, range_m, z)
     range_m, line = range_m[order], line[order]
     step = _wrap(np.diff(azimuth[order]))
     jump = np.diff(range_m)  # r_{i+1} - r_i
