@@ -344,8 +344,8 @@ def project_points(
 def _row(M: FloatArray, c: float, x: _Column, y: _Column, z: _Column) -> FloatArray:
     """Return M[0] x + M[1] y + M[2] z + c in float64, summed left to right (as the plain
     expression does, bit for bit), in one buffer: no temporary array per term."""
-    out = np.multiply(x, M[0], dtype=np.float64)
-    term = np.multiply(y, M[1], dtype=np.float64)
+    out: FloatArray = np.multiply(x, M[0], dtype=np.float64)
+    term: FloatArray = np.multiply(y, M[1], dtype=np.float64)
     out += term
     np.multiply(z, M[2], out=term, dtype=np.float64)
     out += term

@@ -210,7 +210,6 @@ def test_sharpness_and_dark_channel_match_references() -> None:
     assert q.contrast_rms == pytest.approx(float(grey.std()) / 255)
 
 
-
 def test_grey_given_by_the_caller_is_the_one_measured() -> None:
     # The grey levels come from `grey` (the dark channel from the colours): the caller's
     # cv2.COLOR_BGR2GRAY gives the numbers of the image alone, and another grey image
@@ -225,6 +224,7 @@ def test_grey_given_by_the_caller_is_the_one_measured() -> None:
     assert q.contrast_rms == pytest.approx(float(other.std()) / 255)
     assert q.sharpness == pytest.approx(reference_laplacian_variance(other))
     assert q.dark_channel_mean == pytest.approx(reference_dark_channel_mean(img))
+
 
 def test_blur_lowers_sharpness() -> None:
     img = np.random.default_rng(2).integers(0, 256, (100, 120, 3), dtype=np.uint8)
